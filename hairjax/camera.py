@@ -1,0 +1,229 @@
+"""Pinhole camera: rays and cones through pixels and sub-pixels.
+
+Image convention: ``px`` is the column (0 at the left), ``py`` the row (0 at the top), pixel
+centres at +0.5, square pixels; ``fov`` is the vertical field of view. The image plane lies at
+unit distance along ``forward``; a point (x, y) on it is the direction forward + x right + y up.
+
+The ray and cone functions are written for ONE pixel index and ONE sub-pixel index (scalars, jnp,
+jittable) and ``vmap``-ped at the edge (``tile_rays``, ``tile_cones`` do it for a list of pixels).
+Jitter is keyed by (seed, pixel, sample) with ``jax.random.fold_in``, so a pixel's samples never
+depend on the tile it was rendered in. The library never calls ``jax.jit`` itself.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hairjax.config import VIEWS
+from hairjax.errors import ConfigError
+
+__all__ = [
+    "Camera", "auto_frame", "camera_from_config", "jitter_offsets", "make_camera",
+    "pixel_coords", "pixel_footprint_angle", "primary_ray", "subpixel_cone", "tile_cones",
+    "tile_rays", "view_direction",
+]
+
+
+@dataclass(frozen=True, eq=False)
+class Camera:
+    """A pinhole camera with an orthonormal basis (build it with :func:`make_camera`).
+
+    A pytree: the vectors are leaves, ``fov``/``width``/``height`` static, so it can be passed
+    into jitted functions as an argument.
+    """
+
+    position: np.ndarray  # [3] float32 eye
+    target: np.ndarray  # [3] float32 look-at point
+    forward: np.ndarray  # [3] float32 unit, eye -> target
+    right: np.ndarray  # [3] float32 unit, image +x (columns grow to the right)
+    up: np.ndarray  # [3] float32 unit, image +y (rows grow downward, so row 0 is the top)
+    fov: float  # vertical field of view, degrees
+    width: int
+    height: int
+
+    @property
+    def tan_half_y(self) -> float:
+        return math.tan(math.radians(self.fov) / 2.0)
+
+    @property
+    def tan_half_x(self) -> float:
+        return self.tan_half_y * self.width / self.height
+
+
+jax.tree_util.register_pytree_node(
+    Camera,
+    lambda c: ((c.position, c.target, c.forward, c.right, c.up), (c.fov, c.width, c.height)),
+    lambda aux, ch: Camera(*ch, *aux),
+)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def make_camera(position, target, up, fov: float, width: int, height: int) -> Camera:
+    """A camera at ``position`` looking at ``target``; ``up`` need not be orthogonal to the view."""
+    p, t, u = (np.asarray(v, np.float64) for v in (position, target, up))
+    f = t - p
+    if not np.linalg.norm(f) > 0:
+        raise ConfigError(f"camera.target = {t.tolist()}: equals camera.position")
+    f = _unit(f)
+    r = np.cross(f, u)
+    if not np.linalg.norm(r) > 1e-9 * np.linalg.norm(u):
+        raise ConfigError(f"camera.up = {u.tolist()}: parallel to the view direction")
+    if not (0.0 < fov < 180.0 and width >= 1 and height >= 1):
+        raise ConfigError(f"camera: fov {fov} / size {width}x{height} out of range")
+    r = _unit(r)
+    p, t, f, r, u = (np.asarray(v, np.float32) for v in (p, t, f, r, np.cross(r, f)))
+    return Camera(p, t, f, r, u, float(fov), int(width), int(height))
+
+
+def view_direction(view) -> np.ndarray:
+    """[3] unit direction from the target toward the camera, for a view name or a 3-vector."""
+    v = VIEWS[view] if isinstance(view, str) else view
+    return _unit(np.asarray(v, np.float64))
+
+
+def auto_frame(lo, hi, fov: float, aspect: float, view_dir, up=(0.0, 0.0, 1.0), target=None,
+               margin: float = 1.05):
+    """Place the camera on the ``view_dir`` side of ``target`` (default: the box centre) so that
+    all 8 corners of the box [lo, hi] are in view, the tightest one ``margin`` inside the edge.
+
+    Returns ``(position, target, up)`` as float64 [3] arrays; ``up`` is replaced by another axis
+    when it is parallel to the view. With the camera at target + d * view_dir, a corner at
+    (cx, cy, cz) in the camera basis (right, up, back) is in view iff |cx| <= (d - cz) tan_x and
+    |cy| <= (d - cz) tan_y; the smallest such d over the corners is exact, no iteration.
+    """
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    t = 0.5 * (lo + hi) if target is None else np.asarray(target, np.float64)
+    back = view_direction(view_dir)
+    for cand in (up, (0.0, 1.0, 0.0), (0.0, 0.0, 1.0), (1.0, 0.0, 0.0)):
+        r = np.cross(-back, np.asarray(cand, np.float64))
+        if np.linalg.norm(r) > 1e-6 * np.linalg.norm(cand):
+            up_used = np.asarray(cand, np.float64)
+            break
+    r = _unit(r)
+    u = np.cross(r, -back)
+    corners = np.array([[(lo, hi)[(k >> a) & 1][a] for a in range(3)] for k in range(8)]) - t
+    cx, cy, cz = corners @ r, corners @ u, corners @ back
+    tan_y = math.tan(math.radians(fov) / 2.0) / margin
+    tan_x = tan_y * aspect
+    need = cz + np.maximum(np.abs(cx) / tan_x, np.abs(cy) / tan_y)
+    diag = float(np.linalg.norm(hi - lo))
+    # a flat or point-like box would put the eye on it: keep it a little in front
+    d = max(float(need.max()), float(cz.max()) + 0.01 * diag, 1e-3 * max(diag, 1.0))
+    return t + d * back, t, up_used
+
+
+def camera_from_config(cc, width: int, height: int, lo, hi) -> Camera:
+    """The camera a resolved ``CameraConfig`` describes for a scene with bounds [lo, hi]."""
+    centre = 0.5 * (np.asarray(lo, np.float64) + np.asarray(hi, np.float64))
+    target = centre if cc.target is None else cc.target
+    if cc.auto:
+        pos, target, up = auto_frame(lo, hi, cc.fov, width / height, cc.view, cc.up, target)
+        return make_camera(pos, target, up, cc.fov, width, height)
+    return make_camera(cc.position, target, cc.up, cc.fov, width, height)
+
+
+def pixel_coords(width: int, start: int, count: int):
+    """(px, py) int32 [count] of the row-major pixel indices start .. start + count - 1."""
+    i = jnp.arange(count, dtype=jnp.int32) + jnp.int32(start)
+    return i % width, i // width
+
+
+def jitter_offsets(seed, pixel_index, sample_index):
+    """[2] float32 in [0, 1)^2, a pure function of (seed, pixel, sample): tile-independent."""
+    key = jax.random.fold_in(jax.random.fold_in(jax.random.key(seed), pixel_index), sample_index)
+    return jax.random.uniform(key, (2,), jnp.float32)
+
+
+def _plane_point(cam: Camera, px, py, sx, sy, n: int, jitter=None):
+    """Image-plane (x, y) at unit distance of sub-pixel (sx, sy) of pixel (px, py), NxN grid."""
+    ox, oy = (0.5, 0.5) if jitter is None else (jitter[0], jitter[1])
+    u = (px + (sx + ox) / n) / cam.width
+    v = (py + (sy + oy) / n) / cam.height
+    return (2.0 * u - 1.0) * cam.tan_half_x, (1.0 - 2.0 * v) * cam.tan_half_y
+
+
+def _direction(cam: Camera, x, y):
+    f, r, u = (jnp.asarray(a, jnp.float32) for a in (cam.forward, cam.right, cam.up))
+    # component-wise: a jnp.dot on 3-vectors under vmap becomes many tiny library calls
+    dx, dy, dz = (f[i] + x * r[i] + y * u[i] for i in range(3))
+    inv = jax.lax.rsqrt(dx * dx + dy * dy + dz * dz)
+    return jnp.stack([dx * inv, dy * inv, dz * inv])
+
+
+def primary_ray(cam: Camera, px, py, sx, sy, n: int, jitter=None):
+    """(origin [3], unit dir [3]) of the ray through sub-pixel (sx, sy) of pixel (px, py).
+
+    ``jitter`` in [0, 1)^2 moves the sample inside its sub-pixel cell (None: the cell centre).
+    """
+    x, y = _plane_point(cam, px, py, sx, sy, n, jitter)
+    return jnp.asarray(cam.position, jnp.float32), _direction(cam, x, y)
+
+
+def pixel_footprint_angle(cam: Camera) -> float:
+    """Angle (radians) subtended by one pixel at the image centre: 2 atan(tan(fov/2) / height).
+
+    That is a little more than the mean fov / height (by tan(fov/2) / (fov/2): 2.3% at 30
+    degrees), because pixels nearer the edge of a flat image plane subtend less.
+    """
+    return 2.0 * math.atan(cam.tan_half_y / cam.height)
+
+
+def subpixel_cone(cam: Camera, px, py, sx, sy, n: int):
+    """(origin [3], unit axis [3], tan_half_angle) of the cone of sub-pixel (sx, sy), NxN grid.
+
+    The half-angle is half the sub-pixel's footprint seen along its own axis: the cell's half
+    width w/2 = tan(fov/2) / (height n) on the image plane, at distance L = |(x, y, 1)| from the
+    eye, so tan_half = w / (2 L). Across the axis's tangential direction neighbouring cones then
+    touch exactly; in the radial direction the plane is foreshortened (spacing w / L^2), so
+    neighbours overlap a little off-centre and never leave a gap. Like any disc inscribed in a
+    square cell, the cones leave the small gaps where four cells meet; the paper accepts that.
+    """
+    x, y = _plane_point(cam, px, py, sx, sy, n)
+    half_w = cam.tan_half_y / (cam.height * n)
+    tan_half = half_w * jax.lax.rsqrt(1.0 + x * x + y * y)
+    return jnp.asarray(cam.position, jnp.float32), _direction(cam, x, y), tan_half
+
+
+def _grid(n: int):
+    s = jnp.arange(n * n, dtype=jnp.int32)
+    return s % n, s // n
+
+
+def tile_rays(cam: Camera, px, py, n: int, seed=None):
+    """Batched primary rays: px, py int [T] -> (origin [3], dirs [T, n*n, 3]).
+
+    Sample s of a pixel is sub-pixel (s % n, s // n). With ``seed`` each sample is jittered by
+    ``jitter_offsets(seed, py * width + px, s)`` (the stochastic reference); without, centred.
+    """
+    sx, sy = _grid(n)
+
+    def one(px1, py1, sx1, sy1):
+        jit = None
+        if seed is not None:
+            jit = jitter_offsets(seed, py1 * cam.width + px1, sy1 * n + sx1)
+        return primary_ray(cam, px1, py1, sx1, sy1, n, jit)[1]
+
+    per_pixel = jax.vmap(one, in_axes=(None, None, 0, 0))
+    dirs = jax.vmap(per_pixel, in_axes=(0, 0, None, None))(px, py, sx, sy)
+    return jnp.asarray(cam.position, jnp.float32), dirs
+
+
+def tile_cones(cam: Camera, px, py, n: int):
+    """Batched sub-pixel cones: px, py int [T] -> (origin [3], axes [T, n*n, 3], tan_half
+    [T, n*n]); sample s is sub-pixel (s % n, s // n)."""
+    sx, sy = _grid(n)
+
+    def one(px1, py1, sx1, sy1):
+        return subpixel_cone(cam, px1, py1, sx1, sy1, n)[1:]
+
+    per_pixel = jax.vmap(one, in_axes=(None, None, 0, 0))
+    axes, tan_half = jax.vmap(per_pixel, in_axes=(0, 0, None, None))(px, py, sx, sy)
+    return jnp.asarray(cam.position, jnp.float32), axes, tan_half

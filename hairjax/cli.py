@@ -1,0 +1,162 @@
+"""The ``hairjax`` command line.
+
+Each subcommand is one ``Command`` in ``COMMANDS``: a name, a help line, a function that adds
+its arguments to its parser and a function that runs it and returns the exit code. Adding
+``bvh``, ``render`` or ``experiment`` means writing those two functions and one table entry;
+``main`` needs no change. Run functions import what they need lazily, so ``hairjax info`` does
+not pay for importing jax.
+
+Every ``HairjaxError`` becomes one line ``hairjax: error: <message>`` on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from hairjax.errors import HairjaxError
+
+__all__ = ["COMMANDS", "Command", "main"]
+
+
+@dataclass(frozen=True)
+class Command:
+    name: str
+    help: str
+    configure: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+
+
+def _load_source(source: str, scale: float | None, seed: int | None):
+    """(Hair, description dict) for a procedural scene name, a .hair file or a .toml config."""
+    from hairjax.config import config_from_dict, load_config, load_hair, procedural_names
+
+    overrides = [f"scene.scale={scale!r}"] if scale is not None else []
+    overrides += [f"scene.seed={seed!r}"] if seed is not None else []
+    if source.endswith(".toml"):
+        scene = load_config(source, overrides).scene
+        kind = "config"
+    elif source in procedural_names() and not Path(source).exists():
+        scene = config_from_dict({"scene": {"procedural": source}}, overrides, "hairjax info").scene
+        kind = "procedural"
+    elif Path(source).exists() or source.endswith(".hair"):
+        d = {"scene": {"file": source}}
+        scene = config_from_dict(d, overrides, "hairjax info").scene
+        kind = "file"
+    else:
+        names = ", ".join(procedural_names())
+        raise HairjaxError(f"{source}: neither a file nor a procedural scene ({names})")
+    where = {"procedural": scene.procedural} if scene.file is None else {"file": str(scene.path())}
+    return load_hair(scene), {"source": source, "kind": kind, **where, "scale": scene.scale,
+                              "seed": scene.seed}
+
+
+def _info_record(hair, desc: dict) -> dict:
+    lo, hi = hair.bounds()
+    nbytes = hair.nbytes()
+    arrays = {}
+    for name in ("points", "thickness", "transparency", "colors"):
+        a = getattr(hair, name)
+        if a is not None:
+            arrays[name] = {"present": True, "dtype": str(a.dtype), "shape": list(a.shape),
+                            "bytes": int(a.nbytes)}
+        else:
+            default = {"thickness": hair.default_thickness, "colors": list(hair.default_color),
+                       "transparency": hair.default_transparency}[name]
+            arrays[name] = {"present": False, "default": default}
+    arrays["strand_offsets"] = {"present": True, "dtype": str(hair.strand_offsets.dtype),
+                                "shape": list(hair.strand_offsets.shape),
+                                "bytes": int(hair.strand_offsets.nbytes)}
+    per = hair.points_per_strand
+    return {
+        **desc,
+        "strands": hair.num_strands,
+        "points": hair.num_points,
+        "segments": hair.num_segments,
+        "points_per_strand": {"min": int(per.min()), "max": int(per.max())} if per.size else None,
+        "bbox": {"lo": [float(x) for x in lo], "hi": [float(x) for x in hi]},
+        "arrays": arrays,
+        "bytes": int(sum(nbytes.values())),
+        "info": hair.info,
+    }
+
+
+def _mib(n: int) -> str:
+    return f"{n / 2**20:.2f} MiB" if n >= 2**20 else f"{n / 2**10:.1f} KiB"
+
+
+def _configure_info(p: argparse.ArgumentParser) -> None:
+    p.add_argument("source", metavar="SCENE_OR_FILE",
+                   help="a procedural scene name, a .hair file, or a .toml config (its scene)")
+    p.add_argument("--scale", type=float, help="fraction of strands (overrides the config's)")
+    p.add_argument("--seed", type=int, help="scene seed (overrides the config's)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _run_info(args: argparse.Namespace) -> int:
+    hair, desc = _load_source(args.source, args.scale, args.seed)
+    rec = _info_record(hair, desc)
+    if args.json:
+        print(json.dumps(rec))
+        return 0
+    what = rec.get("file") or f"procedural {rec.get('procedural')}"
+    lo, hi = rec["bbox"]["lo"], rec["bbox"]["hi"]
+    lines = [
+        f"{args.source}: {what} (scale {rec['scale']:g}, seed {rec['seed']})",
+        f"  strands   {rec['strands']:,}",
+        f"  points    {rec['points']:,}",
+        f"  segments  {rec['segments']:,}",
+        "  bbox      [" + ", ".join(f"{x:.4g}" for x in lo) + "] .. ["
+        + ", ".join(f"{x:.4g}" for x in hi) + "]",
+    ]
+    for name, a in rec["arrays"].items():
+        if a["present"]:
+            lines.append(f"  {name:<14} {a['dtype']} {tuple(a['shape'])}  {_mib(a['bytes'])}")
+        else:
+            d = a["default"]
+            d = "(" + ", ".join(f"{x:.6g}" for x in d) + ")" if isinstance(d, list) else f"{d:.6g}"
+            lines.append(f"  {name:<14} absent, default {d}")
+    lines.append(f"  memory    {_mib(rec['bytes'])}")
+    if rec["info"]:
+        lines.append(f"  info      {rec['info']}")
+    print("\n".join(lines))
+    return 0
+
+
+COMMANDS: dict[str, Command] = {
+    c.name: c
+    for c in [
+        Command("info", "describe a scene: counts, bounds, arrays and their memory",
+                _configure_info, _run_info),
+    ]
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hairjax", description="Cone tracing for hair, in JAX.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for cmd in COMMANDS.values():
+        cmd.configure(sub.add_parser(cmd.name, help=cmd.help, description=cmd.help))
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one subcommand; return its exit code (argparse's own usage errors exit 2 too)."""
+    args = build_parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command].run(args)
+    except HairjaxError as e:
+        print(f"hairjax: error: {str(e).splitlines()[0] if str(e) else type(e).__name__}",
+              file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("hairjax: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
