@@ -1,0 +1,122 @@
+"""The BVH builder: boxes and centres in, a flat tree and a primitive permutation out.
+
+Passes (each a jitted array pass, timed separately by ``build_timed``):
+Morton codes -> sort -> Karras radix tree -> bounds (range queries) -> TRBVH rounds.
+The hybrid AABB/OBB leaves are added by ``hairjax.bvh.hybrid``; the traversal layout by
+``hairjax.bvh.layout``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+
+import jax
+import jax.numpy as jnp
+
+from hairjax.bvh import bounds, morton, radix_tree, treelets
+from hairjax.errors import StatusError
+
+
+@functools.partial(
+    jax.tree_util.register_dataclass,
+    data_fields=["children", "parent", "lo", "hi", "size", "perm"],
+    meta_fields=[],
+)
+@dataclasses.dataclass(frozen=True)
+class Bvh:
+    """A binary BVH with one primitive per leaf, in build order.
+
+    Internal nodes are ``0 .. n-2`` (root 0); leaf ``k`` is node ``n - 1 + k`` and holds
+    primitive ``perm[k]``. TRBVH rewires internal nodes but never moves a leaf.
+    """
+
+    children: jax.Array  # [N, 2] int32 child node indices; -1 for leaves (N = 2n - 1)
+    parent: jax.Array  # [N] int32 parent node index; -1 for the root
+    lo: jax.Array  # [N, 3] float32 box minimum
+    hi: jax.Array  # [N, 3] float32 box maximum
+    size: jax.Array  # [N] int32 number of primitives under the node
+    perm: jax.Array  # [n] int32 primitive held by leaf k
+
+    @property
+    def num_prims(self) -> int:
+        return int(self.perm.shape[0])
+
+    @property
+    def num_nodes(self) -> int:
+        return int(self.children.shape[0])
+
+
+def _check_inputs(lo, hi, centroids):
+    n = lo.shape[0]
+    if n < 1:
+        raise StatusError("bvh: no primitives to build a tree over")
+    if lo.shape != (n, 3) or hi.shape != (n, 3) or centroids.shape != (n, 3):
+        raise StatusError(
+            f"bvh: boxes and centroids must all be [n, 3]; got {lo.shape}, {hi.shape}, "
+            f"{centroids.shape}"
+        )
+
+
+@functools.partial(jax.jit, static_argnames=("bits",))
+def morton_sort(centroids, *, bits=63):
+    """Sorted Morton keys (tuple of [n] uint32) and the permutation [n] int32."""
+    keys = (morton.morton30(centroids),) if bits == 30 else morton.morton63(centroids)
+    return morton.sort_codes(keys)
+
+
+@jax.jit
+def lbvh_from_keys(keys, perm, lo, hi):
+    """Radix tree + bounds for sorted keys; ``lo, hi`` [n, 3] in primitive order."""
+    n = perm.shape[0]
+    children, parent, ranges = radix_tree.radix_tree(keys)
+    leaf_lo, leaf_hi = lo[perm], hi[perm]
+    node_lo, node_hi = bounds.range_bounds(leaf_lo, leaf_hi, ranges)
+    size = (ranges[:, 1] - ranges[:, 0] + 1).astype(jnp.int32)
+    del n
+    return Bvh(children=children, parent=parent, lo=node_lo, hi=node_hi, size=size, perm=perm)
+
+
+def trbvh(bvh: Bvh, rounds: int = 3, gamma: int = treelets.TREELET_LEAVES, chunk=None) -> Bvh:
+    """``rounds`` of treelet restructuring; the SAH cost never rises (the DP's optimum includes
+    the current topology)."""
+    if gamma < treelets.TREELET_LEAVES:
+        raise StatusError(f"bvh: gamma = {gamma}: must be at least {treelets.TREELET_LEAVES}")
+    if bvh.num_prims < treelets.TREELET_LEAVES or rounds == 0:
+        return bvh
+    chunk = chunk or treelets.default_chunk(bvh.num_prims)
+    children, parent, lo, hi, size = bvh.children, bvh.parent, bvh.lo, bvh.hi, bvh.size
+    for _ in range(rounds):
+        children, parent, lo, hi, size = treelets.restructure_round(
+            children, parent, lo, hi, size, chunk=chunk, gamma=gamma
+        )
+    return dataclasses.replace(bvh, children=children, parent=parent, lo=lo, hi=hi, size=size)
+
+
+def build(lo, hi, centroids, *, bits=63, rounds=3, gamma=treelets.TREELET_LEAVES) -> Bvh:
+    """LBVH (+ TRBVH when ``rounds`` > 0) over primitive boxes ``lo, hi`` and ``centroids``."""
+    lo, hi, centroids = (jnp.asarray(a, jnp.float32) for a in (lo, hi, centroids))
+    _check_inputs(lo, hi, centroids)
+    keys, perm = morton_sort(centroids, bits=bits)
+    return trbvh(lbvh_from_keys(keys, perm, lo, hi), rounds=rounds, gamma=gamma)
+
+
+def build_timed(lo, hi, centroids, *, bits=63, rounds=3, gamma=treelets.TREELET_LEAVES):
+    """``build`` with a wall-clock time per pass: (Bvh, {pass: seconds}, sah dict)."""
+    lo, hi, centroids = (jnp.asarray(a, jnp.float32) for a in (lo, hi, centroids))
+    _check_inputs(lo, hi, centroids)
+    times = {}
+
+    def timed(name, fn, *args, **kw):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn(*args, **kw))
+        times[name] = time.perf_counter() - t0
+        return out
+
+    keys, perm = timed("morton_sort", morton_sort, centroids, bits=bits)
+    bvh = timed("radix_tree_bounds", lbvh_from_keys, keys, perm, lo, hi)
+    sah_lbvh = float(treelets.sah_cost(bvh.children, bvh.lo, bvh.hi))
+    bvh = timed("treelets", trbvh, bvh, rounds=rounds, gamma=gamma)
+    sah_trbvh = float(treelets.sah_cost(bvh.children, bvh.lo, bvh.hi))
+    return bvh, times, {"sah_lbvh": sah_lbvh, "sah_trbvh": sah_trbvh}
