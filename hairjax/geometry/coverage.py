@@ -67,8 +67,9 @@ def spiral_offsets():
     return np.stack([rho * np.cos(th), rho * np.sin(th)], axis=1).astype(np.float32)
 
 
-def _spiral_rays(cone: Cone, p0, p1, r, tmin, tmax):
-    """The 5 spiral rays vs the cylinder, vectorised as ``[5]``-shaped components.
+def _spiral_rays(cone: Cone, p0, p1, r, tmin, tmax, with_axis=False):
+    """The 5 spiral rays (then the axis ray if ``with_axis``) vs the cylinder, vectorised as
+    ``[5]``- (or ``[6]``-) shaped components.
 
     Ray i starts at o + r0 v_i and has direction D_i = d + tan_a v_i (v_i = spiral offset in the
     disc basis e1, e2 of d): its point at axial distance tau is o + tau d + (r0 + tau tan_a) v_i,
@@ -76,6 +77,8 @@ def _spiral_rays(cone: Cone, p0, p1, r, tmin, tmax):
     parameter along the normalised direction is tau |D_i|: [tmin, tmax] maps to that, and back.
     """
     off = spiral_offsets()
+    if with_axis:
+        off = np.concatenate([off, np.zeros((1, 2), np.float32)])
     e1, e2 = onb(cone.d)
     ox, oy = jnp.asarray(off[:, 0]), jnp.asarray(off[:, 1])
     v = tuple(ox * e1[k] + oy * e2[k] for k in range(3))
@@ -154,7 +157,14 @@ def _corner_area(a, b):
     aa, bb = jnp.abs(a), jnp.abs(b)
     x1 = jnp.sqrt(jnp.maximum((1.0 - bb) * (1.0 + bb), 0.0))
     ac = jnp.minimum(aa, x1)
-    pp = 0.5 * (x1 * bb + jnp.arcsin(x1) - _asin_area(ac)) - bb * (x1 - ac)
+    # F(x1) = x1 b + asin(x1) with asin(x1) = pi/2 - asin(b): asin(sqrt(1 - b^2)) directly would
+    # amplify the rounding of x1 by 1/b near x1 = 1. When the corner is outside the disc
+    # (|a| >= x1) the area is exactly 0: selected, not computed as F(x1) - F(x1) from two
+    # differently rounded expressions.
+    h_ac = jnp.sqrt(jnp.maximum((1.0 - ac) * (1.0 + ac), 0.0))
+    f_x1 = x1 * bb + (0.5 * math.pi - jnp.arcsin(bb))
+    f_ac = ac * h_ac + jnp.arcsin(ac)
+    pp = jnp.where(aa >= x1, 0.0, 0.5 * (f_x1 - f_ac) - bb * (x1 - ac))
     half = 0.5 * math.pi
     ta = half - _asin_area(aa)  # area where x > |a|
     tb = half - _asin_area(bb)
@@ -176,9 +186,7 @@ def disc_rect_fraction(u0, u1, v0, v1, radius):
     tiny = radius <= 1e-30
     rs = jnp.where(tiny, 1.0, radius)
     a0, a1, b0, b1 = (jnp.clip(x / rs, -1.0, 1.0) for x in (u0, u1, v0, v1))
-    area = (
-        _corner_area(a0, b0) - _corner_area(a1, b0) - _corner_area(a0, b1) + _corner_area(a1, b1)
-    )
+    area = _corner_area(a0, b0) - _corner_area(a1, b0) - _corner_area(a0, b1) + _corner_area(a1, b1)
     f = jnp.clip(area / math.pi, 0.0, 1.0)
     inside = (u0 <= 0) & (u1 >= 0) & (v0 <= 0) & (v1 >= 0)
     return jnp.where(tiny, inside.astype(jnp.float32), jnp.where((u1 > u0) & (v1 > v0), f, 0.0))
@@ -210,8 +218,8 @@ def cone_coverage_analytic(cone: Cone, p0, p1, r, tmin, tmax, k=4, end0=False, e
     Perspective across the disc is ignored (relative error ~ tan_a for a tilted segment).
 
     Shading points: the spiral rays' hits (as rays5); when none hits but f > 0 (a thin hair
-    between the rays), slot 0 holds the point of the cylinder surface nearest the cone axis,
-    on the side facing the axis (or the apex when the axes cross).
+    between the rays), slot 0 holds the axis ray's hit if it has one, else the point of the
+    cylinder surface nearest the cone axis (normal facing the axis).
     Returns a ``ConeHit``; ``hit`` = f > COVERAGE_MIN with tau_c in [tmin, tmax].
     """
     o, d = cone.o, cone.d
@@ -225,7 +233,8 @@ def cone_coverage_analytic(cone: Cone, p0, p1, r, tmin, tmax, k=4, end0=False, e
     par = a2 < _SIN2_PARALLEL
     sa = jnp.sqrt(jnp.where(par, 1.0, a2))
     # Closest approach: minimise |fp + s w - (tau - tau0) d| over s (then tau): s* = -fp.w / a2.
-    s_c = jnp.clip(-dot3(fp, w) / jnp.where(par, 1.0, a2), 0.0, length)
+    s_raw = -dot3(fp, w) / jnp.where(par, 1.0, a2)
+    s_c = jnp.clip(s_raw, 0.0, length)
     s_c = jnp.where(par, jnp.where(b >= 0, 0.0, length), s_c)  # end-on: the cap facing the apex
     tau_c = tau0 + s_c * b
     big_r = cone_radius_at(tau_c, cone.tan_a, cone.r0)
@@ -242,23 +251,34 @@ def cone_coverage_analytic(cone: Cone, p0, p1, r, tmin, tmax, k=4, end0=False, e
     frac = disc_rect_fraction(lo_u, hi_u, v_off - r, v_off + r, big_r)
     hit = seg_ok & (r > 0) & (tau_c >= tmin) & (tau_c <= tmax) & (frac > COVERAGE_MIN)
 
-    hit_i, tau, u, p, n = _spiral_rays(cone, p0, p1, r, tmin, tmax)
+    hit6, tau6, u6, p6, n6 = _spiral_rays(cone, p0, p1, r, tmin, tmax, with_axis=True)
+    hit_i, tau = hit6[:N_SPIRAL], tau6[:N_SPIRAL]
     hits = jnp.sum(hit_i.astype(jnp.int32))
-    vals = _first_k(hit_i, (tau, u, *p, *n), k)
-    # Fallback point: g = (segment point) - (axis point) = fp + s_c (w - b d); its part normal
-    # to w points from the axis of the segment away from the cone axis, so -g_perp faces it.
-    g = tuple(fp[i] + s_c * (w[i] - b * d[i]) for i in range(3))
+    vals = _first_k(hit_i, (tau, u6[:N_SPIRAL], *(x[:N_SPIRAL] for x in (*p6, *n6))), k)
+    # Fallback point. If the axis ray hits the cylinder, its hit (the front surface). Otherwise
+    # the surface point nearest the axis, from g = (closest segment point) - (axis point)
+    # = uc wp + v_off nh in the disc frame, with uc set to exactly 0 when the closest point is
+    # interior (it is 0 mathematically; computed, it is a cancellation whose noise XLA may round
+    # differently in each fused output, giving a non-unit normal). The nearest point is then
+    # p(s_c) - r g_perp/|g_perp|; if g is nearly along w (the axis passes beyond an end, close
+    # to the axis line's extension), the point is that end's cap centre, normal -w or +w.
+    fb_ax = tuple(x[N_SPIRAL] for x in (tau6, u6, *p6, *n6))
+    interior = (s_raw > 0) & (s_raw < length) & ~par
+    uc = jnp.where(interior, 0.0, u0 + jnp.where(par, 0.0, s_c * sa))
+    g = tuple(uc * wp[i] + v_off * nh[i] for i in range(3))
     gw = dot3(g, w)
-    rad, _, rad_ok = normalize3(tuple(gw * w[i] - g[i] for i in range(3)))
-    dpn, _, dp_ok = normalize3(tuple(b * w[i] - d[i] for i in range(3)))
-    f1, _ = onb(w)
-    nfb = tuple(jnp.where(rad_ok, rad[i], jnp.where(dp_ok, dpn[i], f1[i])) for i in range(3))
-    pfb = tuple(p0[i] + s_c * w[i] + r * nfb[i] for i in range(3))
-    tfb = tau_c + r * dot3(nfb, d)
+    nrad, gp_len, _ = normalize3(tuple(gw * w[i] - g[i] for i in range(3)))
+    good = gp_len > 1e-3 * jnp.sqrt(uc * uc + v_off * v_off)
+    cap_n = jnp.where(s_c < 0.5 * length, -1.0, 1.0)
+    nfb = tuple(jnp.where(good, nrad[i], cap_n * w[i]) for i in range(3))
+    rr = jnp.where(good, r, 0.0)
+    pfb = tuple(p0[i] + s_c * w[i] + rr * nfb[i] for i in range(3))
+    tfb = tau_c + rr * dot3(nfb, d)
     ufb = s_c / jnp.where(length > 0, length, 1.0)
-    fb = (tfb, ufb, *pfb, *nfb)
+    ax_hit = hit6[N_SPIRAL]
+    fb = [jnp.where(ax_hit, x, y) for x, y in zip(fb_ax, (tfb, ufb, *pfb, *nfb))]
     use_fb = hits == 0
     vals = [jnp.where(use_fb & (jnp.arange(k) == 0), x, v) for x, v in zip(fb, vals)]
     valid = hit & ((hits > jnp.arange(k)) | (use_fb & (jnp.arange(k) == 0)))
-    depth = jnp.where(use_fb, tfb, jnp.min(jnp.where(hit_i, tau, jnp.inf)))
+    depth = jnp.where(use_fb, fb[0], jnp.min(jnp.where(hit_i, tau, jnp.inf)))
     return _pack(hit, hits, frac, depth, valid, vals, tmax)

@@ -147,9 +147,7 @@ def _cylinder_core(q, d, w, length, r, s, tmin, tmax, valid):
     rad = (m[0] + tp_side * c[0], m[1] + tp_side * c[1], m[2] + tp_side * c[2])
     n_side, _, _ = normalize3(cross3(w, rad))
     cap_sign = jnp.where(is_0, -1.0, 1.0)
-    n = tuple(
-        jnp.where(hit, jnp.where(is_side, n_side[i], cap_sign * w[i]), 0.0) for i in range(3)
-    )
+    n = tuple(jnp.where(hit, jnp.where(is_side, n_side[i], cap_sign * w[i]), 0.0) for i in range(3))
     t_out = jnp.where(hit, t_best, jnp.asarray(tmax, jnp.float32))
     return hit, t_out, jnp.where(hit, u, 0.0), n[0], n[1], n[2]
 
