@@ -1,0 +1,135 @@
+"""Hair shading of one point (Kajiya-Kay's Phong for fibres), lights, and the pixel composite.
+
+Conventions: see ``hairjax.geometry.aabb``: 3-vectors are 3-tuples of jnp float32 scalars; a
+per-light quantity is a tuple of ``[L]`` arrays (one per component), so the light loop is plain
+elementwise arithmetic; colours come back as an ``(r, g, b)`` tuple (``jnp.stack(rgb, -1)``
+makes the ``[3]`` array ``composite`` takes). Nothing returns NaN for finite inputs.
+
+A fibre has no normal, only a tangent T, so Phong's cosines are replaced by Kajiya and Kay's
+(1989): with L towards the light and E towards the viewer (Phong's V; minus the viewing ray),
+
+* diffuse  = sin(T, L) = sqrt(1 - (T.L)^2) (the cosine to the normal in the plane of T and L);
+* specular = max(0, sin(T, L) sin(T, E) - (T.L)(T.E))^shininess: the cosine of the angle
+  between E and the nearest direction of the mirror cone around T (mirror directions R keep the
+  incoming ray's tangent component, R.T = -L.T). It peaks at T.E = -T.L, as Scheuermann's
+  half-vector form sin(T, H)^p does. It is the often-quoted (T.L)(T.V) + sin sin with V the
+  viewing ray's direction (V = -E); written with E in place of V it would peak at the
+  retro-reflection cone T.E = T.L instead.
+
+colour = base * ambient + sum over lights of shadow * radiance * (base * kd * diffuse +
+ks * specular): the highlight is white, as in Phong. A zero tangent (a degenerate segment)
+gives T.L = T.E = 0: full diffuse and a full highlight, finite, never NaN.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+# A point light closer than this (scene units) is treated as this far away: the inverse-square
+# irradiance stays finite (<= 1e12 x intensity) for a light placed exactly on a hair.
+MIN_LIGHT_DIST = 1e-6
+
+
+def dot3(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def safe_normalize3(v, fallback=(0.0, 0.0, 0.0)):
+    """``(unit vector, length)``; ``fallback`` (and length 0) for a zero or non-finite vector.
+
+    Divides by the largest component first, so neither the squares of tiny components
+    (underflow to 0) nor of huge ones (overflow to inf) can turn the result into 0/0.
+    """
+    v = tuple(jnp.asarray(c, jnp.float32) for c in v)
+    m = jnp.maximum(jnp.maximum(jnp.abs(v[0]), jnp.abs(v[1])), jnp.abs(v[2]))
+    good = (m > 0) & jnp.isfinite(m)
+    ms = jnp.where(good, m, 1.0)
+    s = tuple(c / ms for c in v)
+    n = jnp.sqrt(dot3(s, s))  # in [1, sqrt 3] when good
+    n = jnp.where(good, n, 1.0)
+    unit = tuple(jnp.where(good, c / n, jnp.float32(f)) for c, f in zip(s, fallback, strict=True))
+    return unit, jnp.where(good, ms * n, 0.0)
+
+
+class Light(NamedTuple):
+    """One light as arrays (build with :func:`light_from_config`; vmap or stack over lights)."""
+
+    is_point: jnp.ndarray  # bool scalar
+    vec: tuple  # point: position; directional: the direction the light travels (any length)
+    radiance: tuple  # (r, g, b): colour x intensity
+
+
+def light_from_config(cfg) -> Light:
+    """A ``hairjax.config.LightConfig`` as a :class:`Light`."""
+    point = cfg.kind == "point"
+    vec = cfg.position if point else cfg.direction
+    return Light(jnp.asarray(point), tuple(jnp.float32(c) for c in vec),
+                 tuple(jnp.float32(c * cfg.intensity) for c in cfg.color))
+
+
+def light_direction(light: Light, p):
+    """``(towards, tmax)``: the unit direction from ``p`` towards the light and the shadow ray's
+    extent (``inf`` for a directional light, the distance for a point light).
+
+    A point light exactly at ``p`` gives towards = (0, 0, 1) and tmax = 0: a zero-length shadow
+    ray, so the point counts as lit.
+    """
+    rel = tuple(c - q for c, q in zip(light.vec, p, strict=True))
+    back = tuple(-c for c in light.vec)
+    src = tuple(jnp.where(light.is_point, a, b) for a, b in zip(rel, back, strict=True))
+    towards, dist = safe_normalize3(src, fallback=(0.0, 0.0, 1.0))
+    return towards, jnp.where(light.is_point, dist, jnp.float32(jnp.inf))
+
+
+def light_irradiance(light: Light, p):
+    """``(r, g, b)`` arriving at ``p``: the radiance of a directional light, intensity / d^2
+    (d clamped at ``MIN_LIGHT_DIST``) of a point light."""
+    rel = tuple(c - q for c, q in zip(light.vec, p, strict=True))
+    _, d = safe_normalize3(rel)
+    d = jnp.maximum(d, MIN_LIGHT_DIST)
+    scale = jnp.where(light.is_point, 1.0 / (d * d), 1.0)
+    return tuple(c * scale for c in light.radiance)
+
+
+def shade_point(p, tangent, view_dir, base_color, light_dirs, light_radiance, shadow_trans,
+                ambient, diffuse, specular, shininess):
+    """Kajiya-Kay colour ``(r, g, b)`` of one shading point (module docstring).
+
+    ``p`` is not used (the lights arrive as directions already) and is kept so that every
+    per-point routine takes the point first. ``view_dir`` points from ``p`` towards the viewer
+    (minus the sample's ray direction); it and ``tangent`` need not be unit;
+    ``light_dirs`` are unit ``(lx, ly, lz)`` of ``[L]`` arrays (from :func:`light_direction`),
+    ``light_radiance`` ``(r, g, b)`` of ``[L]`` (radiance or :func:`light_irradiance`),
+    ``shadow_trans [L]`` the light transmittance from the shadow rays.
+    """
+    del p
+    t, _ = safe_normalize3(tangent)
+    v, _ = safe_normalize3(view_dir)
+    ld = tuple(jnp.asarray(c, jnp.float32) for c in light_dirs)
+    tl = jnp.clip(dot3(t, ld), -1.0, 1.0)  # [L]
+    te = jnp.clip(dot3(t, v), -1.0, 1.0)  # scalar
+    sin_tl = jnp.sqrt(jnp.maximum(1.0 - tl * tl, 0.0))
+    sin_te = jnp.sqrt(jnp.maximum(1.0 - te * te, 0.0))
+    cos_cone = jnp.clip(sin_tl * sin_te - tl * te, 0.0, 1.0)
+    spec = jnp.power(cos_cone, jnp.asarray(shininess, jnp.float32))
+    w = jnp.asarray(shadow_trans, jnp.float32)
+    out = []
+    for base, rad in zip(base_color, light_radiance, strict=True):
+        rad = jnp.asarray(rad, jnp.float32)
+        lit = jnp.sum(w * rad * (base * diffuse * sin_tl + specular * spec), axis=-1)
+        out.append(jnp.asarray(base, jnp.float32) * ambient + lit)
+    return tuple(out)
+
+
+def composite(colors, alphas, vis, background, total_trans):
+    """Pixel colour ``[3]``: sum_f colour_f alpha_f vis_f + background * total_trans.
+
+    ``colors [F, 3]``; ``alphas [F]`` = coverage x (1 - transparency); ``vis [F]`` the AT
+    visibility at each fragment's depth; ``total_trans`` the AT's final transmittance.
+    """
+    colors = jnp.asarray(colors, jnp.float32)
+    weight = (jnp.asarray(alphas, jnp.float32) * jnp.asarray(vis, jnp.float32))[:, None]
+    return (jnp.sum(colors * weight, axis=0)
+            + jnp.asarray(background, jnp.float32) * jnp.asarray(total_trans, jnp.float32))
