@@ -31,28 +31,36 @@ class Command:
     run: Callable[[argparse.Namespace], int]
 
 
-def _load_source(source: str, scale: float | None, seed: int | None):
-    """(Hair, description dict) for a procedural scene name, a .hair file or a .toml config."""
-    from hairjax.config import config_from_dict, load_config, load_hair, procedural_names
+def _source_config(source: str, scale: float | None, seed: int | None, sets=(),
+                   label: str = "hairjax info"):
+    """(Config, kind) for a procedural scene name, a .hair file or a .toml config; ``sets``
+    are ``--set key=value`` overrides, applied before ``--scale`` / ``--seed``."""
+    from hairjax.config import config_from_dict, load_config, procedural_names
 
-    overrides = [f"scene.scale={scale!r}"] if scale is not None else []
+    overrides = list(sets)
+    overrides += [f"scene.scale={scale!r}"] if scale is not None else []
     overrides += [f"scene.seed={seed!r}"] if seed is not None else []
     if source.endswith(".toml"):
-        scene = load_config(source, overrides).scene
-        kind = "config"
-    elif source in procedural_names() and not Path(source).exists():
-        scene = config_from_dict({"scene": {"procedural": source}}, overrides, "hairjax info").scene
-        kind = "procedural"
-    elif Path(source).exists() or source.endswith(".hair"):
-        d = {"scene": {"file": source}}
-        scene = config_from_dict(d, overrides, "hairjax info").scene
-        kind = "file"
-    else:
-        names = ", ".join(procedural_names())
-        raise HairjaxError(f"{source}: neither a file nor a procedural scene ({names})")
+        return load_config(source, overrides), "config"
+    if source in procedural_names() and not Path(source).exists():
+        return config_from_dict({"scene": {"procedural": source}}, overrides, label), "procedural"
+    if Path(source).exists() or source.endswith(".hair"):
+        return config_from_dict({"scene": {"file": source}}, overrides, label), "file"
+    names = ", ".join(procedural_names())
+    raise HairjaxError(f"{source}: neither a file nor a procedural scene ({names})")
+
+
+def _describe(source: str, kind: str, scene) -> dict:
     where = {"procedural": scene.procedural} if scene.file is None else {"file": str(scene.path())}
-    return load_hair(scene), {"source": source, "kind": kind, **where, "scale": scene.scale,
-                              "seed": scene.seed}
+    return {"source": source, "kind": kind, **where, "scale": scene.scale, "seed": scene.seed}
+
+
+def _load_source(source: str, scale: float | None, seed: int | None):
+    """(Hair, description dict) for a procedural scene name, a .hair file or a .toml config."""
+    from hairjax.config import load_hair
+
+    config, kind = _source_config(source, scale, seed)
+    return load_hair(config.scene), _describe(source, kind, config.scene)
 
 
 def _info_record(hair, desc: dict) -> dict:
@@ -127,11 +135,81 @@ def _run_info(args: argparse.Namespace) -> int:
     return 0
 
 
+_BVH_VARIANTS = ("aabb", "hybrid", "both")
+_PROGRESS_SEGMENTS = 50_000  # builds at least this large report each run on stderr
+
+
+def _configure_bvh(p: argparse.ArgumentParser) -> None:
+    p.add_argument("source", metavar="CONFIG_OR_SCENE",
+                   help="a .toml config, a procedural scene name, or a .hair file")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key (repeatable), e.g. render.trbvh_rounds=1")
+    p.add_argument("--variant", help="aabb, hybrid or both (default: the config's render.bvh)")
+    p.add_argument("--scale", type=float, help="fraction of strands (overrides the config's)")
+    p.add_argument("--seed", type=int, help="scene seed (overrides the config's)")
+    p.add_argument("--repeat", type=int, default=2,
+                   help="builds to time (default 2: the first includes compilation, the rest "
+                        "give the steady-state median)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _run_bvh(args: argparse.Namespace) -> int:
+    from hairjax.errors import ConfigError
+
+    if args.variant is not None and args.variant not in _BVH_VARIANTS:
+        raise ConfigError(f"--variant {args.variant!r}: must be one of {', '.join(_BVH_VARIANTS)}")
+    if args.repeat < 1:
+        raise ConfigError(f"--repeat {args.repeat}: must be at least 1")
+    config, kind = _source_config(args.source, args.scale, args.seed, args.sets, "hairjax bvh")
+    from hairjax.bvh import stats
+    from hairjax.config import load_hair
+    from hairjax.hair import segments_of
+
+    desc = _describe(args.source, kind, config.scene)
+    segments = segments_of(load_hair(config.scene), config.scene.radius_factor)
+    if segments.count == 0:
+        raise HairjaxError(f"{args.source}: the scene has no segments to build a BVH over")
+    variant = args.variant or config.render.bvh
+    variants = stats.VARIANTS if variant == "both" else (variant,)
+
+    def progress(run: int, repeat: int) -> None:
+        if segments.count >= _PROGRESS_SEGMENTS:
+            what = "first, includes compilation" if run == 0 else "steady state"
+            print(f"hairjax bvh: {segments.count:,} segments, {'+'.join(variants)}: build "
+                  f"{run + 1}/{repeat} ({what})", file=sys.stderr, flush=True)
+
+    built = stats.build_scene_bvhs(segments, variants, config.render.trbvh_rounds,
+                                   config.render.obb_factor, timed=True, repeat=args.repeat,
+                                   progress=progress)
+    recs = {v: {**desc, **rec} for v, (_, rec) in built.items()}
+    if variant == "both":
+        overhead = stats.memory_overhead(recs["aabb"]["bytes"], recs["hybrid"]["bytes"])
+        out = {**desc, "aabb": built["aabb"][1], "hybrid": built["hybrid"][1],
+               "hybrid_memory_overhead_percent": overhead}
+    else:
+        out = recs[variant]
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    what = desc.get("file") or f"procedural {desc.get('procedural')}"
+    lines = [f"{args.source}: {what} (scale {desc['scale']:g}, seed {desc['seed']})"]
+    for v, rec in recs.items():
+        lines.append(f"{v} BVH" + (f" (OBB factor {rec['obb_factor']:g})" if v == "hybrid"
+                                   else ""))
+        lines += [f"  {label:<16} {value}" for label, value in stats.summary_rows(rec)]
+    if variant == "both":
+        lines.append(f"hybrid memory overhead {out['hybrid_memory_overhead_percent']:+.1f}%")
+    print("\n".join(lines))
+    return 0
+
+
 COMMANDS: dict[str, Command] = {
     c.name: c
     for c in [
         Command("info", "describe a scene: counts, bounds, arrays and their memory",
                 _configure_info, _run_info),
+        Command("bvh", "build a scene's BVH (AABB and/or hybrid): sizes, depth, SAH, memory, "
+                "pass times", _configure_bvh, _run_bvh),
     ]
 }
 
