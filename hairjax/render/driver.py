@@ -1,0 +1,229 @@
+"""Render a config: prepare the scene once, then trace -> transmittance -> shade, tile by tile.
+
+Every tile has the same number of pixels (the last one is padded), so each pass is compiled once,
+ahead of time, and the compile time is reported apart from the render time (``timings.compile``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hairjax.bvh import build as bvh_build
+from hairjax.bvh import hybrid, layout, treelets
+from hairjax.camera import camera_from_config
+from hairjax.config import Config, load_hair
+from hairjax.hair import segments_of
+from hairjax.render.passes import Lights, shading_pass, transmittance_pass
+from hairjax.render.raytrace import ray_trace_pass
+from hairjax.traverse.prims import Prims
+
+# Bytes of working memory per sample ray in a tile: fragments, AT state and points (~0.3 KB)
+# plus, per fragment point and light, a shadow ray's queue entry and lane state (~0.1 KB each).
+BYTES_PER_SAMPLE_BASE = 320
+BYTES_PER_SHADOW_RAY = 96
+MAX_TILE_SAMPLES = 1 << 18
+
+
+@dataclasses.dataclass(frozen=True)
+class Scene:
+    """Everything a render needs, on the device; built once per config by ``prepare``."""
+
+    prims: Prims
+    tree: layout.Threaded
+    camera: object
+    lights: Lights
+    num_strands: int
+    bvh: dict  # stats and build seconds
+
+
+def build_tree(segments, variant: str, rounds: int, obb_factor: float):
+    """(Threaded tree, stats dict) for ``variant`` "aabb" or "hybrid"."""
+    lo, hi = segments.bounds()
+    times = {}
+    t0 = time.perf_counter()
+    bvh = bvh_build.build(lo, hi, segments.centroids(), rounds=rounds)
+    jax.block_until_ready(bvh)
+    times["build"] = time.perf_counter() - t0
+    obb = None
+    if variant == "hybrid":
+        t0 = time.perf_counter()
+        obb = hybrid.hybrid_leaves(bvh.perm, segments.p0, segments.p1, segments.radius,
+                                   factor=obb_factor)
+        jax.block_until_ready(obb)
+        times["obb"] = time.perf_counter() - t0
+    tree = layout.thread(bvh, obb)
+    nbytes = tree.nbytes()
+    stats = {
+        "variant": variant,
+        "nodes": tree.num_nodes,
+        "leaves": bvh.num_prims,
+        "obb_leaves": 0 if obb is None else obb.count,
+        "bytes": int(sum(nbytes.values())),
+        "array_bytes": nbytes,
+        "sah": float(treelets.sah_cost(bvh.children, bvh.lo, bvh.hi)),
+        "build_seconds": times,
+    }
+    return tree, stats
+
+
+def prepare(cfg: Config) -> Scene:
+    hair = load_hair(cfg.scene)
+    segments = segments_of(hair, cfg.scene.radius_factor)
+    tree, stats = build_tree(segments, cfg.render.bvh, cfg.render.trbvh_rounds,
+                             cfg.render.obb_factor)
+    lo, hi = segments.bounds()
+    cam = camera_from_config(cfg.camera, cfg.image.width, cfg.image.height, lo.min(0), hi.max(0))
+    return Scene(
+        prims=Prims.from_segments(segments),
+        tree=tree,
+        camera=cam,
+        lights=Lights.from_config(cfg.lights),
+        num_strands=hair.num_strands,
+        bvh=stats,
+    )
+
+
+def tile_pixels(cfg: Config, samples_per_pixel: int, points_per_fragment: int) -> int:
+    """Pixels per tile: the config's, or as many as the memory budget allows."""
+    if cfg.render.tile_pixels:
+        return cfg.render.tile_pixels
+    per_sample = BYTES_PER_SAMPLE_BASE + (
+        cfg.render.fragments * points_per_fragment * len(cfg.lights) * BYTES_PER_SHADOW_RAY
+    )
+    budget = cfg.render.memory_budget_mb * (1 << 20)
+    samples = max(1, min(MAX_TILE_SAMPLES, budget // per_sample))
+    total = cfg.image.width * cfg.image.height
+    return int(max(1, min(total, samples // samples_per_pixel)))
+
+
+@functools.partial(jax.jit, static_argnames=("threshold", "lanes", "refill_every"))
+def _transmittance(tree, prims, lights, frags, *, threshold, lanes, refill_every):
+    return transmittance_pass(tree, prims, lights, frags["points"], jnp.maximum(
+        frags["frag_prim"], 0), frags["point_ok"], threshold=threshold, lanes=lanes,
+        refill_every=refill_every)
+
+
+@functools.partial(jax.jit, static_argnames=("shading", "spp"))
+def _shade(prims, lights, frags, trans, background, *, shading, spp):
+    rgb, alpha = shading_pass(prims, lights, shading, frags["dirs"], jnp.maximum(
+        frags["frag_prim"], 0), frags["frag_weight"], frags["frag_t"], frags["at"],
+        frags["points"], frags["point_ok"], trans, background)
+    return rgb.reshape(-1, spp, 3).mean(axis=1), alpha.reshape(-1, spp).mean(axis=1)
+
+
+def _trace_fn(cfg: Config, plain: bool):
+    r = cfg.render
+    if r.method == "ray":
+        return functools.partial(
+            ray_trace_pass, rate=r.rate, k=r.fragments, at_nodes=r.at_nodes, cutoff=r.cutoff,
+            factor=r.cutoff_factor, lanes=r.lanes, refill_every=r.refill_every, plain=plain,
+        ), 1
+    from hairjax.render.conetrace import cone_trace_fn  # the cone tracer (issue 5)
+
+    return cone_trace_fn(cfg, plain), r.shading_points
+
+
+class _Clock:
+    """Per-phase wall time, each phase synchronised so the times do not bleed into each other."""
+
+    def __init__(self):
+        self.times = {"trace": 0.0, "transmittance": 0.0, "shading": 0.0}
+
+    def run(self, name, fn, *args):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn(*args))
+        self.times[name] += time.perf_counter() - t0
+        return out
+
+
+def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=False) -> dict:
+    """Render ``cfg``; returns image [H, W, 3] linear, alpha [H, W], per-pixel test counts
+    [H, W, 2] (node box tests, primitive tests of the primary samples), timings and status."""
+    t_start = time.perf_counter()
+    scene = scene or prepare(cfg)
+    r = cfg.render
+    spp = r.rate * r.rate
+    trace, points_per_fragment = _trace_fn(cfg, plain)
+    width, height = cfg.image.width, cfg.image.height
+    total = width * height
+    per_tile = tile_pixels(cfg, spp, points_per_fragment)
+    starts = list(range(0, total, per_tile))
+    background = jnp.asarray(cfg.image.background, jnp.float32)
+    transmit = functools.partial(_transmittance, threshold=r.shadow_threshold, lanes=r.lanes,
+                                 refill_every=r.refill_every)
+    shade = functools.partial(_shade, shading=cfg.shading, spp=spp)
+
+    image = np.zeros((total, 3), np.float32)
+    alpha = np.zeros((total,), np.float32)
+    tests = np.zeros((total, 2), np.int64)
+    shadow_tests = np.zeros((2,), np.int64)
+    overflow = 0
+    clock = _Clock()
+    compiled = None
+    t_compile = 0.0
+    bar = _progress(len(starts), progress, f"{cfg.name} {r.method} {r.rate}x{r.rate}")
+    for start in starts:
+        count = min(per_tile, total - start)
+        ids = np.arange(start, start + per_tile) % total  # pad the last tile with real pixels
+        px = jnp.asarray(ids % width, jnp.int32)
+        py = jnp.asarray(ids // width, jnp.int32)
+        args = (scene.tree, scene.prims, scene.camera, px, py, jnp.int32(r.seed))
+        if compiled is None:
+            t0 = time.perf_counter()
+            compiled = {"trace": jax.jit(trace).lower(*args).compile()}
+            frags_shape = jax.eval_shape(trace, *args)
+            compiled["transmittance"] = jax.jit(transmit).lower(
+                scene.tree, scene.prims, scene.lights, frags_shape).compile()
+            trans_shape = jax.eval_shape(transmit, scene.tree, scene.prims, scene.lights,
+                                         frags_shape)
+            compiled["shading"] = jax.jit(shade).lower(
+                scene.prims, scene.lights, frags_shape, trans_shape[0], background).compile()
+            t_compile = time.perf_counter() - t0
+        frags = clock.run("trace", compiled["trace"], *args)
+        trans, stests = clock.run("transmittance", compiled["transmittance"], scene.tree,
+                                  scene.prims, scene.lights, frags)
+        rgb, a = clock.run("shading", compiled["shading"], scene.prims, scene.lights, frags,
+                           trans, background)
+        sl = slice(start, start + count)
+        image[sl] = np.asarray(rgb)[:count]
+        alpha[sl] = np.asarray(a)[:count]
+        t = np.asarray(frags["tests"]).reshape(per_tile, spp, 2).sum(axis=1)
+        tests[sl] = t[:count]
+        ov = np.asarray(frags["overflow"]).reshape(per_tile, spp)[:count]
+        overflow += int((ov > 0).sum())
+        shadow_tests += np.asarray(stests)  # padded pixels count twice: negligible, documented
+        bar.update(1)
+    bar.close()
+    seconds = sum(clock.times.values())
+    samples = total * spp
+    return {
+        "image": image.reshape(height, width, 3),
+        "alpha": alpha.reshape(height, width),
+        "tests": tests.reshape(height, width, 2),
+        "timings": {**clock.times, "total": seconds, "compile": t_compile,
+                    "wall": time.perf_counter() - t_start},
+        "counters": {
+            "node_tests_per_pixel": float(tests[:, 0].mean()),
+            "prim_tests_per_pixel": float(tests[:, 1].mean()),
+            "shadow_node_tests": int(shadow_tests[0]),
+            "shadow_prim_tests": int(shadow_tests[1]),
+        },
+        "status": {"fragment_overflow_samples": overflow, "samples": samples},
+        "rays_per_second": samples / max(clock.times["trace"], 1e-9),
+        "tiles": len(starts),
+        "tile_pixels": per_tile,
+        "bvh": scene.bvh,
+        "strands": scene.num_strands,
+    }
+
+
+def _progress(total, enabled, desc):
+    from tqdm import tqdm
+
+    return tqdm(total=total, disable=not enabled, desc=desc, unit="tile", leave=False)

@@ -1,0 +1,134 @@
+"""The light-transmittance and shading passes, shared by the ray tracer and the cone tracer.
+
+Both renderers hand over, per sample (a ray or a cone), a list of up to K fragments: the segment
+hit, a weight (coverage x (1 - transparency)), the adaptive-transparency state, and Q shading
+points per fragment (Q = 1 for a ray, 3-4 stored points for a cone). The passes:
+
+* transmittance: one shadow ray per valid shading point and light, compacted into one queue and
+  run through the lane pool (``shadow_kernel``);
+* shading: Phong with the hair tangent at each point, averaged over the fragment's points, then
+  composited with the visibility the AT structure gives at the fragment's depth.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hairjax.render import at as atmod
+from hairjax.render import shade as shademod
+from hairjax.traverse.anyhit import shadow_kernel
+from hairjax.traverse.closest import FAR
+from hairjax.traverse.pool import run_pool
+
+
+@functools.partial(
+    jax.tree_util.register_dataclass,
+    data_fields=["is_point", "vec", "radiance"],
+    meta_fields=[],
+)
+@dataclasses.dataclass(frozen=True)
+class Lights:
+    is_point: jax.Array  # [NL] bool: point light (vec = position) or directional (vec = travel)
+    vec: jax.Array  # [NL, 3] float32
+    radiance: jax.Array  # [NL, 3] float32 colour x intensity
+
+    @classmethod
+    def from_config(cls, lights) -> "Lights":
+        is_point = np.array([lc.kind == "point" for lc in lights], bool)
+        vec = np.array(
+            [lc.position if lc.kind == "point" else lc.direction for lc in lights], np.float32
+        )
+        rad = np.array([np.asarray(lc.color) * lc.intensity for lc in lights], np.float32)
+        return cls(jnp.asarray(is_point), jnp.asarray(vec), jnp.asarray(rad))
+
+    @property
+    def count(self) -> int:
+        return int(self.vec.shape[0])
+
+
+def _light(lights, j):
+    return shademod.Light(lights.is_point[j], tuple(lights.vec[j]), tuple(lights.radiance[j]))
+
+
+def _towards(lights, p):
+    """Unit directions towards each light [NL, 3], the shadow rays' extents [NL] (a directional
+    light's inf becomes the finite FAR) and the light arriving at p [NL, 3]."""
+    p = (p[0], p[1], p[2])
+
+    def one(j):
+        light = _light(lights, j)
+        towards, tmax = shademod.light_direction(light, p)
+        return jnp.stack(towards), jnp.minimum(tmax, FAR), jnp.stack(
+            shademod.light_irradiance(light, p))
+
+    return jax.vmap(one)(jnp.arange(lights.count))
+
+
+def transmittance_pass(tree, prims, lights, points, point_prim, point_ok, *, threshold, lanes,
+                       refill_every):
+    """Shadow transmittance [S, K, Q, NL] for shading points [S, K, Q, 3].
+
+    ``point_prim`` [S, K] is the segment each fragment lies on (excluded from its own shadow
+    rays), ``point_ok`` [S, K, Q] marks real points. Invalid points get transmittance 0 and
+    cost nothing: the queue holds only the valid ones.
+    """
+    s, k, q, _ = points.shape
+    nl = lights.count
+    flat_p = points.reshape(-1, 3)
+    towards, dist, _ = jax.vmap(lambda p: _towards(lights, p))(flat_p)  # [SKQ, NL, 3], [SKQ, NL]
+    prim = jnp.broadcast_to(point_prim[:, :, None, None], (s, k, q, nl)).reshape(-1)
+    mask = jnp.broadcast_to(point_ok[..., None], (s, k, q, nl)).reshape(-1)
+    cap = mask.shape[0]
+    (idx,) = jnp.nonzero(mask, size=cap, fill_value=0)
+    num = jnp.sum(mask.astype(jnp.int32))
+    origins = jnp.repeat(flat_p, nl, axis=0)[idx]
+    dirs = towards.reshape(-1, 3)[idx]
+    tmaxs = dist.reshape(-1)[idx]
+    kernel = shadow_kernel(tree, prims, origins, dirs, tmaxs, prim[idx], threshold=threshold)
+    res, _ = run_pool(kernel, num, cap, lanes=lanes, refill_every=refill_every)
+    live = jnp.arange(cap) < num
+    trans = jnp.zeros((cap,), jnp.float32).at[jnp.where(live, idx, cap)].set(
+        res["trans"], mode="drop"
+    )
+    tests = jnp.sum(jnp.where(live[:, None], res["tests"], 0), axis=0)
+    return trans.reshape(s, k, q, nl), tests
+
+
+def shading_pass(prims, lights, shading, view_dirs, frag_prim, frag_weight, frag_t, at_state,
+                 points, point_ok, trans, background):
+    """Sample colours [S, 3] and alphas [S] from fragments and their points' transmittance.
+
+    ``view_dirs`` [S, 3] unit sample directions (towards the scene), ``frag_weight`` [S, K]
+    coverage x (1 - transparency) (0 for empty slots), ``shading`` a ShadingConfig.
+    """
+    hair_color = shading.hair_color
+
+    def point_color(p, prim, tr, view):
+        base = prims.color(prim) if hair_color is None else jnp.asarray(hair_color, jnp.float32)
+        towards, _, radiance = _towards(lights, p)
+        rgb = shademod.shade_point(
+            p, prims.tangent(prim), tuple(-view), tuple(base), tuple(towards.T),
+            tuple(radiance.T), tr, shading.ambient, shading.diffuse, shading.specular,
+            shading.shininess,
+        )
+        return jnp.stack(rgb)
+
+    def fragment_color(pts, ok, prim, tr, view):
+        cols = jax.vmap(point_color, in_axes=(0, None, 0, None))(pts, jnp.maximum(prim, 0), tr,
+                                                                  view)
+        w = ok.astype(jnp.float32)
+        return jnp.sum(cols * w[:, None], axis=0) / jnp.maximum(jnp.sum(w), 1.0)
+
+    def sample(view, prim, weight, t, at, pts, ok, tr):
+        cols = jax.vmap(fragment_color, in_axes=(0, 0, 0, 0, None))(pts, ok, prim, tr, view)
+        vis = jax.vmap(lambda z: atmod.at_visibility(at, z))(t)
+        rgb = shademod.composite(cols, weight, vis, background, atmod.at_total(at))
+        return rgb, 1.0 - atmod.at_total(at)
+
+    return jax.vmap(sample)(view_dirs, frag_prim, frag_weight, frag_t, at_state, points, point_ok,
+                            trans)

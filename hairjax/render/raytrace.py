@@ -1,0 +1,55 @@
+"""The stochastic ray-traced reference: NxN jittered rays per pixel, closest-k fragments."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from hairjax.camera import tile_rays
+from hairjax.traverse.closest import closest_kernel
+from hairjax.traverse.pool import run_plain, run_pool
+
+
+@functools.partial(
+    jax.jit,
+    static_argnames=("rate", "k", "at_nodes", "cutoff", "factor", "lanes", "refill_every",
+                     "plain"),
+)
+def ray_trace_pass(tree, prims, cam, px, py, seed, *, rate, k, at_nodes, cutoff, factor, lanes,
+                   refill_every, plain=False):
+    """Fragments of the rate x rate jittered rays of pixels ``px, py`` [P].
+
+    Returns a dict of per-sample arrays (S = P * rate^2 samples, pixel-major): ``dirs`` [S, 3],
+    ``frag_t``/``frag_prim``/``frag_weight`` [S, K], ``at`` state, ``points`` [S, K, 1, 3],
+    ``point_ok`` [S, K, 1], ``tests`` [S, 2], ``overflow`` [S].
+    """
+    origin, dirs = tile_rays(cam, px, py, rate, seed=seed)
+    dirs = dirs.reshape(-1, 3)
+    num = dirs.shape[0]
+    origins = jnp.broadcast_to(origin[None, :], (num, 3))
+    kernel = closest_kernel(tree, prims, origins, dirs, k=k, at_nodes=at_nodes, cutoff=cutoff,
+                            factor=factor)
+    if plain:
+        res = run_plain(kernel, num, num)
+    else:
+        res, _ = run_pool(kernel, num, num, lanes=lanes, refill_every=refill_every)
+    ok = res["frag_prim"] >= 0
+    prim = jnp.maximum(res["frag_prim"], 0)
+    t = jnp.where(ok, res["frag_t"], 0.0)
+    # Empty slots get the camera position, not FAR * d: no huge numbers reach the shading maths.
+    points = origins[:, None, :] + t[:, :, None] * dirs[:, None, :]
+    tau = jax.vmap(jax.vmap(prims.tau))(prim)
+    weight = jnp.where(ok, 1.0 - tau, 0.0)
+    return {
+        "dirs": dirs,
+        "frag_t": res["frag_t"],
+        "frag_prim": res["frag_prim"],
+        "frag_weight": weight,
+        "at": res["at"],
+        "points": points[:, :, None, :],
+        "point_ok": ok[:, :, None],
+        "tests": res["tests"],
+        "overflow": res["overflow"],
+    }

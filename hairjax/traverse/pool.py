@@ -1,0 +1,90 @@
+"""Run a per-lane traversal kernel over many items: the lane pool, and the plain reference.
+
+A kernel is four functions written for ONE lane (one ray, one shadow ray, one cone):
+``init(item) -> lane`` (item -1: an idle lane, already done), ``step(lane) -> lane`` (a no-op
+once the lane is done), ``done(lane)`` and ``emit(lane) -> result pytree``.
+
+``run_pool`` keeps a fixed pool of lanes busy: every ``refill_every`` steps, lanes whose item is
+finished write their result and take the next item from the queue. A plain vmapped while_loop
+over all items (``run_plain``, kept as the reference the tests compare against) runs every lane
+until the slowest item in the batch finishes; hair rays differ in length by orders of magnitude
+(a ray through the groom visits thousands of nodes, one beside it a handful), so most lanes
+would idle.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+
+def _select(mask, new, old):
+    """Per-lane select over a pytree of [L, ...] arrays."""
+
+    def sel(a, b):
+        m = mask.reshape(mask.shape + (1,) * (a.ndim - 1))
+        return jnp.where(m, a, b)
+
+    return jax.tree_util.tree_map(sel, new, old)
+
+
+def run_pool(kernel, num_items, capacity, *, lanes=2048, refill_every=4):
+    """Results of ``kernel`` for items ``0 .. num_items-1`` (``num_items`` may be traced).
+
+    ``capacity`` (static) sizes the output arrays; items at or beyond ``num_items`` are never
+    started and their output rows stay zero. Returns (results pytree [capacity, ...], steps):
+    steps is the number of pool steps taken (for utilisation reports).
+    """
+    init, step, done, emit = kernel
+    lanes = int(min(lanes, capacity))
+    num_items = jnp.minimum(jnp.asarray(num_items, jnp.int32), capacity)
+    lane_ids = jnp.arange(lanes, dtype=jnp.int32)
+    item = lane_ids
+    valid = item < num_items
+    state = jax.vmap(init)(jnp.where(valid, item, -1))
+    template = jax.eval_shape(emit, jax.tree_util.tree_map(lambda a: a[0], state))
+    out = jax.tree_util.tree_map(lambda s: jnp.zeros((capacity,) + s.shape, s.dtype), template)
+    vstep, vdone, vemit, vinit = (jax.vmap(f) for f in (step, done, emit, init))
+
+    def cond(carry):
+        return jnp.any(carry[2])
+
+    def body(carry):
+        state, item, valid, nxt, out, steps = carry
+        state = lax.fori_loop(0, refill_every, lambda _, s: vstep(s), state)
+        finished = valid & vdone(state)
+        dst = jnp.where(finished, item, capacity)  # out of range: dropped
+        res = vemit(state)
+        out = jax.tree_util.tree_map(lambda o, r: o.at[dst].set(r, mode="drop"), out, res)
+        free = finished | ~valid
+        new_item = nxt + jnp.cumsum(free.astype(jnp.int32)) - 1
+        take = free & (new_item < num_items)
+        state = _select(take, vinit(jnp.where(take, new_item, -1)), state)
+        item = jnp.where(take, new_item, item)
+        valid = (valid & ~finished) | take
+        nxt = nxt + jnp.sum(take.astype(jnp.int32))
+        return state, item, valid, nxt, out, steps + refill_every
+
+    carry = (state, item, valid, jnp.minimum(jnp.int32(lanes), num_items), out, jnp.int32(0))
+    carry = lax.while_loop(cond, body, carry)
+    return carry[4], carry[5]
+
+
+def run_plain(kernel, num_items, capacity):
+    """Reference path: every item its own vmapped while_loop (all lanes wait for the slowest).
+
+    Items at or beyond ``num_items`` are not run; their rows are zero, as in ``run_pool``.
+    """
+    init, step, done, emit = kernel
+
+    def one(i):
+        lane = lax.while_loop(lambda s: ~done(s), step, init(i))
+        return emit(lane)
+
+    idx = jnp.arange(capacity, dtype=jnp.int32)
+    keep = idx < num_items
+    res = jax.vmap(one)(jnp.where(keep, idx, -1))
+    return jax.tree_util.tree_map(
+        lambda a: jnp.where(keep.reshape((-1,) + (1,) * (a.ndim - 1)), a, jnp.zeros_like(a)), res
+    )

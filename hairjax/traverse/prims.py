@@ -1,0 +1,91 @@
+"""Primitive arrays on the device, and the per-primitive queries every kernel shares."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from hairjax.geometry.cylinder import ray_cylinder
+from hairjax.geometry.obb import ray_obb
+from hairjax.hair import Segments
+from hairjax.geometry.aabb import ray_aabb
+
+
+@functools.partial(
+    jax.tree_util.register_dataclass,
+    data_fields=["p0", "p1", "radius", "transparency", "colors"],
+    meta_fields=["default_transparency", "default_color"],
+)
+@dataclasses.dataclass(frozen=True)
+class Prims:
+    """Segments as device arrays; per-segment colour/transparency only where the hair has them."""
+
+    p0: jax.Array  # [E, 3] float32
+    p1: jax.Array  # [E, 3] float32
+    radius: jax.Array  # [E] float32
+    transparency: jax.Array | None  # [E] float32, or None: default_transparency everywhere
+    colors: jax.Array | None  # [E, 3] float32, or None: default_color everywhere
+    default_transparency: float = 0.0
+    default_color: tuple = (1.0, 1.0, 1.0)
+
+    @classmethod
+    def from_segments(cls, seg: Segments) -> "Prims":
+        opt = lambda a: None if a is None else jnp.asarray(a, jnp.float32)  # noqa: E731
+        return cls(
+            p0=jnp.asarray(seg.p0, jnp.float32),
+            p1=jnp.asarray(seg.p1, jnp.float32),
+            radius=jnp.asarray(seg.radius, jnp.float32),
+            transparency=opt(seg.transparency),
+            colors=opt(seg.colors),
+            default_transparency=float(seg.default_transparency),
+            default_color=tuple(float(c) for c in seg.default_color),
+        )
+
+    def tau(self, prim):
+        """Transmittance of one crossing of segment ``prim`` (its transparency)."""
+        if self.transparency is None:
+            return jnp.float32(self.default_transparency)
+        return self.transparency[prim]
+
+    def color(self, prim):
+        if self.colors is None:
+            return jnp.asarray(self.default_color, jnp.float32)
+        return self.colors[prim]
+
+    def tangent(self, prim):
+        """Unit axis of segment ``prim`` as a 3-tuple (zero-length: +z)."""
+        a = self.p1[prim] - self.p0[prim]
+        n = jnp.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+        ok = n > 0
+        s = jnp.where(ok, n, 1.0)
+        return tuple(jnp.where(ok, a[i] / s, jnp.float32(i == 2)) for i in range(3))
+
+
+def node_box_hit(tree, i, o, d, inv, tmax):
+    """Box test of node ``i`` for a ray: its AABB, or its OBB for a hybrid OBB leaf.
+
+    Returns (hit, t_enter). For a hybrid tree both tests are evaluated and one is selected
+    (under vmap a branch would run both anyway).
+    """
+    lo, hi = tree.lo[i], tree.hi[i]
+    hit, t_enter = ray_aabb(o, inv, (lo[0], lo[1], lo[2]), (hi[0], hi[1], hi[2]), 0.0, tmax)
+    if tree.obb_slot is None:
+        return hit, t_enter
+    slot = tree.obb_slot[i]
+    k = jnp.maximum(slot, 0)
+    size = tree.obb_size[k]
+    ohit, ot = ray_obb(tree.obb_matrix[k], size[0], size[1], o, d, 0.0, tmax)
+    is_obb = slot >= 0
+    return jnp.where(is_obb, ohit, hit), jnp.where(is_obb, ot, t_enter)
+
+
+def prim_hit(prims, prim, o, d, tmin, tmax):
+    """Ray vs segment ``prim``: (hit, t)."""
+    a, b = prims.p0[prim], prims.p1[prim]
+    hit, t, _, _, _, _ = ray_cylinder(
+        o, d, (a[0], a[1], a[2]), (b[0], b[1], b[2]), prims.radius[prim], tmin, tmax
+    )
+    return hit, t

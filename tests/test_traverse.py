@@ -1,0 +1,153 @@
+"""Traversal kernels against the float64 brute-force oracle; the lane pool against the plain loop."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hairjax.bvh import build, hybrid, layout
+from hairjax.oracle import all_hits_np
+from hairjax.render import at as atmod
+from hairjax.traverse.anyhit import shadow_kernel
+from hairjax.traverse.closest import FAR, closest_kernel
+from hairjax.traverse.pool import run_plain, run_pool
+from hairjax.traverse.prims import Prims
+
+E, R, K = 300, 192, 8
+
+
+@functools.lru_cache(maxsize=None)
+def scene():
+    rng = np.random.default_rng(42)
+    p0 = rng.random((E, 3))
+    d = rng.normal(size=(E, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d[: E // 4] = [0.0, 0.0, 1.0]
+    p1 = p0 + d * rng.uniform(0.05, 0.2, (E, 1))
+    r = rng.uniform(0.005, 0.03, E)
+    tau = rng.uniform(0.0, 0.9, E)
+    p0, p1, r, tau = (a.astype(np.float32) for a in (p0, p1, r, tau))
+    lo = np.minimum(p0, p1) - r[:, None]
+    hi = np.maximum(p0, p1) + r[:, None]
+    bvh = build.build(lo, hi, 0.5 * (p0 + p1))
+    trees = {
+        "aabb": layout.thread(bvh),
+        "hybrid": layout.thread(bvh, hybrid.hybrid_leaves(bvh.perm, p0, p1, r)),
+    }
+    prims = Prims(jnp.asarray(p0), jnp.asarray(p1), jnp.asarray(r), jnp.asarray(tau), None)
+    # Rays from a sphere around the box towards points inside it.
+    u = rng.normal(size=(R, 3))
+    o = 0.5 + 2.5 * u / np.linalg.norm(u, axis=1, keepdims=True)
+    target = rng.random((R, 3))
+    dirs = target - o
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    return trees, prims, (p0, p1, r, tau), o.astype(np.float32), dirs.astype(np.float32)
+
+
+def run(kernel, plain=False, lanes=64):
+    if plain:
+        return run_plain(kernel, R, R)
+    return run_pool(kernel, R, R, lanes=lanes, refill_every=3)[0]
+
+
+@functools.lru_cache(maxsize=None)
+def closest(variant, cutoff, plain=False):
+    trees, prims, _, o, d = scene()
+    kern = closest_kernel(trees[variant], prims, jnp.asarray(o), jnp.asarray(d), k=K,
+                          cutoff=cutoff)
+    return jax.tree_util.tree_map(np.asarray, jax.jit(lambda: run(kern, plain))())
+
+
+def oracle_hits(i):
+    _, _, (p0, p1, r, _), o, d = scene()
+    return all_hits_np(o[i], d[i], p0, p1, r)
+
+
+@pytest.mark.parametrize("variant", ["aabb", "hybrid"])
+def test_exact_cutoff_keeps_the_k_closest(variant):
+    res = closest(variant, "exact")
+    rays_with_hits = 0
+    for i in range(R):
+        t, idx = oracle_hits(i)
+        n = min(K, len(t))
+        rays_with_hits += n > 0
+        got = res["frag_prim"][i]
+        assert (got[n:] == -1).all()
+        np.testing.assert_array_equal(got[:n], idx[:n])
+        np.testing.assert_allclose(res["frag_t"][i][:n], t[:n], rtol=1e-5, atol=1e-6)
+        assert (res["frag_t"][i][n:] == np.float32(FAR)).all()
+    assert rays_with_hits > R // 2  # the scene is dense enough for the test to mean something
+
+
+@pytest.mark.parametrize("variant", ["aabb", "hybrid"])
+def test_paper_cutoff_finds_the_nearest_and_only_real_hits(variant):
+    res = closest(variant, "paper")
+    for i in range(R):
+        t, idx = oracle_hits(i)
+        got = res["frag_prim"][i]
+        found = got[got >= 0]
+        if len(t) == 0:
+            assert len(found) == 0
+            continue
+        assert found[0] == idx[0]
+        assert set(found.tolist()) <= set(idx.tolist())
+        ft = res["frag_t"][i][: len(found)]
+        assert (np.diff(ft) >= 0).all()
+        # Everything within factor x nearest hit is found (the rule's guarantee).
+        assert set(idx[t <= t[0] * 1.13][:K].tolist()) <= set(found.tolist())
+
+
+def test_pool_matches_plain_loop_and_variants_agree():
+    pool = closest("aabb", "exact")
+    plain = closest("aabb", "exact", plain=True)
+    for key in ("frag_t", "frag_prim", "tests", "overflow"):
+        np.testing.assert_array_equal(pool[key], plain[key])
+    hyb = closest("hybrid", "exact")
+    np.testing.assert_array_equal(pool["frag_prim"], hyb["frag_prim"])
+    # OBB leaves cull primitive tests that loose AABBs let through.
+    assert hyb["tests"][:, 1].sum() < pool["tests"][:, 1].sum()
+
+
+def test_at_total_is_the_product_of_all_hits_when_all_are_found():
+    res = closest("aabb", "exact")
+    _, _, (_, _, _, tau), _, _ = scene()
+    checked = 0
+    for i in range(R):
+        t, idx = oracle_hits(i)
+        if 0 < len(t) <= K:
+            at_state = atmod.ATState(*(a[i] for a in res["at"]))
+            total = float(atmod.at_total(at_state))
+            assert total == pytest.approx(float(np.prod(tau[idx].astype(np.float64))), rel=1e-5)
+            checked += 1
+    assert checked > 10
+
+
+@pytest.mark.parametrize("variant", ["aabb", "hybrid"])
+def test_shadow_transmittance_matches_oracle(variant):
+    trees, prims, (p0, p1, r, tau), o, d = scene()
+    tmax = np.full(R, 4.0, np.float32)
+    tmax[::3] = 2.0  # some rays end before the box's far side: lights inside the scene
+    skip = (np.arange(R) % E).astype(np.int32)
+    kern = shadow_kernel(trees[variant], prims, jnp.asarray(o), jnp.asarray(d),
+                         jnp.asarray(tmax), jnp.asarray(skip), threshold=0.05)
+    res = jax.tree_util.tree_map(np.asarray, jax.jit(lambda: run(kern))())
+    for i in range(R):
+        t, idx = all_hits_np(o[i], d[i], p0, p1, r, 0.0, float(tmax[i]))
+        keep = idx != skip[i]
+        want = float(np.prod(tau[idx[keep]].astype(np.float64)))
+        got = float(res["trans"][i])
+        if want >= 0.05:
+            assert got == pytest.approx(want, rel=1e-5, abs=1e-7)
+        else:
+            assert got < 0.05
+
+
+def test_pool_with_fewer_items_than_capacity_leaves_zeros():
+    trees, prims, _, o, d = scene()
+    kern = closest_kernel(trees["aabb"], prims, jnp.asarray(o), jnp.asarray(d), k=K)
+    res, _ = jax.jit(lambda n: run_pool(kern, n, R, lanes=32, refill_every=2))(jnp.int32(50))
+    full = closest("aabb", "paper")
+    np.testing.assert_array_equal(np.asarray(res["frag_prim"])[:50], full["frag_prim"][:50])
+    assert (np.asarray(res["tests"])[50:] == 0).all()
