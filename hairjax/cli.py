@@ -43,9 +43,11 @@ def _source_config(source: str, scale: float | None, seed: int | None, sets=(),
     if source.endswith(".toml"):
         return load_config(source, overrides), "config"
     if source in procedural_names() and not Path(source).exists():
-        return config_from_dict({"scene": {"procedural": source}}, overrides, label), "procedural"
+        raw = {"name": source, "scene": {"procedural": source}}
+        return config_from_dict(raw, overrides, label), "procedural"
     if Path(source).exists() or source.endswith(".hair"):
-        return config_from_dict({"scene": {"file": source}}, overrides, label), "file"
+        raw = {"name": Path(source).stem, "scene": {"file": source}}
+        return config_from_dict(raw, overrides, label), "file"
     names = ", ".join(procedural_names())
     raise HairjaxError(f"{source}: neither a file nor a procedural scene ({names})")
 
@@ -203,6 +205,40 @@ def _run_bvh(args: argparse.Namespace) -> int:
     return 0
 
 
+def _configure_render(p: argparse.ArgumentParser) -> None:
+    p.add_argument("source", metavar="CONFIG_OR_SCENE",
+                   help="a .toml config, a procedural scene name, or a .hair file")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key (repeatable), e.g. render.rate=4")
+    p.add_argument("--out", help="output folder (default: the config's `output`)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _run_render(args: argparse.Namespace) -> int:
+    config, _ = _source_config(args.source, None, None, args.sets, "hairjax render")
+    from hairjax.render.driver import render
+    from hairjax.render.output import write_outputs
+
+    result = render(config, progress=not args.quiet)
+    meta = {k: v for k, v in result.items() if k not in ("image", "alpha", "tests")}
+    meta["config"] = config.to_dict()
+    extra = {"A": result["alpha"], "node_tests": result["tests"][..., 0].astype("float32"),
+             "prim_tests": result["tests"][..., 1].astype("float32")}
+    out = Path(args.out or config.output)
+    paths = write_outputs(out, config.name, result["image"], meta, extra)
+    t = result["timings"]
+    print(f"{config.name}: {config.render.method} {config.render.rate}x{config.render.rate} "
+          f"{config.image.width}x{config.image.height} in {t['total']:.2f} s (trace "
+          f"{t['trace']:.2f}, transmittance {t['transmittance']:.2f}, shading "
+          f"{t['shading']:.2f}; compile {t['compile']:.1f}) -> {paths['png']}")
+    status = result["status"]
+    if status["fragment_overflow_samples"]:
+        print(f"  note: {status['fragment_overflow_samples']} of {status['samples']} samples had "
+              f"more hits than the {config.render.fragments}-fragment list (kept in AT only)",
+              file=sys.stderr)
+    return 0
+
+
 COMMANDS: dict[str, Command] = {
     c.name: c
     for c in [
@@ -210,6 +246,8 @@ COMMANDS: dict[str, Command] = {
                 _configure_info, _run_info),
         Command("bvh", "build a scene's BVH (AABB and/or hybrid): sizes, depth, SAH, memory, "
                 "pass times", _configure_bvh, _run_bvh),
+        Command("render", "render a config: EXR, PNG and JSON (timings, counters, BVH stats)",
+                _configure_render, _run_render),
     ]
 }
 
@@ -222,9 +260,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _enable_compilation_cache() -> None:
+    """Keep XLA executables between runs (``~/.cache/hairjax/xla``; HAIRJAX_XLA_CACHE=off
+    disables it): most of a first small render is compilation, the same on every run."""
+    import os
+
+    where = os.environ.get("HAIRJAX_XLA_CACHE", str(Path.home() / ".cache" / "hairjax" / "xla"))
+    if where.lower() in ("off", "0", "no", ""):
+        return
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", where)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand; return its exit code (argparse's own usage errors exit 2 too)."""
     args = build_parser().parse_args(argv)
+    if args.command in ("bvh", "render"):
+        _enable_compilation_cache()
     try:
         return COMMANDS[args.command].run(args)
     except HairjaxError as e:

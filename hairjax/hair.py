@@ -82,7 +82,7 @@ class Hair:
             return z, z
         return self.points.min(axis=0), self.points.max(axis=0)
 
-    def replace(self, **kw) -> "Hair":
+    def replace(self, **kw) -> Hair:
         return dataclasses.replace(self, **kw)
 
 

@@ -18,7 +18,7 @@ from hairjax.traverse.prims import Prims
 E, R, K = 300, 192, 8
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def scene():
     rng = np.random.default_rng(42)
     p0 = rng.random((E, 3))
@@ -52,7 +52,7 @@ def run(kernel, plain=False, lanes=64):
     return run_pool(kernel, R, R, lanes=lanes, refill_every=3)[0]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def closest(variant, cutoff, plain=False):
     trees, prims, _, o, d = scene()
     kern = closest_kernel(trees[variant], prims, jnp.asarray(o), jnp.asarray(d), k=K,
@@ -134,7 +134,7 @@ def test_shadow_transmittance_matches_oracle(variant):
                          jnp.asarray(tmax), jnp.asarray(skip), threshold=0.05)
     res = jax.tree_util.tree_map(np.asarray, jax.jit(lambda: run(kern))())
     for i in range(R):
-        t, idx = all_hits_np(o[i], d[i], p0, p1, r, 0.0, float(tmax[i]))
+        _, idx = all_hits_np(o[i], d[i], p0, p1, r, 0.0, float(tmax[i]))
         keep = idx != skip[i]
         want = float(np.prod(tau[idx[keep]].astype(np.float64)))
         got = float(res["trans"][i])

@@ -84,7 +84,7 @@ def thread(bvh: Bvh, obb: ObbLeaves | None = None) -> Threaded:
     pos = preorder(bvh.children, bvh.parent, bvh.size)
     skip_of = pos + 2 * bvh.size - 1  # a subtree of s leaves spans 2s - 1 nodes
     leaf_prim = jnp.concatenate([jnp.full((n - 1,), -1, jnp.int32), bvh.perm])
-    scatter = lambda a: jnp.zeros_like(a).at[pos].set(a)  # noqa: E731
+    scatter = lambda a: jnp.zeros_like(a).at[pos].set(a)
     obb_slot = obb_matrix = obb_size = None
     if obb is not None:
         slot = jnp.concatenate([jnp.full((n - 1,), -1, jnp.int32), obb.leaf_slot])

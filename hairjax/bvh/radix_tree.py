@@ -37,7 +37,7 @@ def _delta(keys, n, i, j):
 
 def _internal_node(keys, n, i):
     """Children and key range of internal node ``i`` (one node; vmapped by ``radix_tree``)."""
-    delta = lambda j: _delta(keys, n, i, j)  # noqa: E731
+    delta = lambda j: _delta(keys, n, i, j)
     d = jnp.where(delta(i + 1) - delta(i - 1) >= 0, 1, -1).astype(jnp.int32)
     delta_min = delta(i - d)
 

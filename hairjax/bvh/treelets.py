@@ -39,12 +39,12 @@ def _tables():
     has only gathers with constant indices, no scatters (XLA:CPU scatters run element by
     element and were the bulk of an earlier version's time).
     """
-    subsets = sorted(range(1, _FULL + 1), key=lambda s: (bin(s).count("1"), s))
+    subsets = sorted(range(1, _FULL + 1), key=lambda s: (s.bit_count(), s))
     pos = np.zeros(_FULL + 1, np.int32)
     pos[subsets] = np.arange(len(subsets))
     stages = []
     for k in range(2, TREELET_LEAVES + 1):
-        block = [s for s in subsets if bin(s).count("1") == k]
+        block = [s for s in subsets if s.bit_count() == k]
         parts = []
         for s in block:
             lowbit = s & -s
@@ -54,11 +54,11 @@ def _tables():
         ids = np.array([p + [p[0]] * (width - len(p)) for p in parts], np.int32)  # [m, q]
         comp = np.array(block, np.int32)[:, None] ^ ids
         stages.append((pos[block], pos[ids], pos[comp], ids))
-    pop = np.array([bin(s).count("1") for s in range(_FULL + 1)], np.int32)
+    pop = np.array([s.bit_count() for s in range(_FULL + 1)], np.int32)
     low = np.array([(s & -s).bit_length() - 1 if s else 0 for s in range(_FULL + 1)], np.int32)
     grow = []
     for k in range(2, TREELET_LEAVES + 1):
-        block = np.array([s for s in subsets if bin(s).count("1") == k], np.int32)
+        block = np.array([s for s in subsets if s.bit_count() == k], np.int32)
         grow.append((pos[block & (block - 1)], low[block]))
     return pos, stages, pop, low, grow
 

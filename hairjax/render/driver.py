@@ -21,6 +21,7 @@ from hairjax.config import Config, load_hair
 from hairjax.hair import segments_of
 from hairjax.render.passes import Lights, shading_pass, transmittance_pass
 from hairjax.render.raytrace import ray_trace_pass
+from hairjax.render.shade import ordered_sum
 from hairjax.traverse.prims import Prims
 
 # Bytes of working memory per sample ray in a tile: fragments, AT state and points (~0.3 KB)
@@ -89,17 +90,28 @@ def prepare(cfg: Config) -> Scene:
     )
 
 
+TILE_ALIGN = 64
+
+
 def tile_pixels(cfg: Config, samples_per_pixel: int, points_per_fragment: int) -> int:
-    """Pixels per tile: the config's, or as many as the memory budget allows."""
+    """Pixels per tile: the config's, or as many as the memory budget allows; rounded up to a
+    multiple of TILE_ALIGN.
+
+    Why the rounding: XLA:CPU compiles a loop's vector body and its scalar remainder
+    separately, and they may round differently in the last bit; with every tile a multiple of
+    the vector width each pixel takes the same path whatever the tile size, so images are
+    bit-identical across tile sizes.
+    """
     if cfg.render.tile_pixels:
-        return cfg.render.tile_pixels
+        return -(-cfg.render.tile_pixels // TILE_ALIGN) * TILE_ALIGN
     per_sample = BYTES_PER_SAMPLE_BASE + (
         cfg.render.fragments * points_per_fragment * len(cfg.lights) * BYTES_PER_SHADOW_RAY
     )
     budget = cfg.render.memory_budget_mb * (1 << 20)
     samples = max(1, min(MAX_TILE_SAMPLES, budget // per_sample))
     total = cfg.image.width * cfg.image.height
-    return int(max(1, min(total, samples // samples_per_pixel)))
+    pixels = max(1, min(total, samples // samples_per_pixel))
+    return int(-(-pixels // TILE_ALIGN) * TILE_ALIGN)
 
 
 @functools.partial(jax.jit, static_argnames=("threshold", "lanes", "refill_every"))
@@ -114,7 +126,8 @@ def _shade(prims, lights, frags, trans, background, *, shading, spp):
     rgb, alpha = shading_pass(prims, lights, shading, frags["dirs"], jnp.maximum(
         frags["frag_prim"], 0), frags["frag_weight"], frags["frag_t"], frags["at"],
         frags["points"], frags["point_ok"], trans, background)
-    return rgb.reshape(-1, spp, 3).mean(axis=1), alpha.reshape(-1, spp).mean(axis=1)
+    mean = lambda x: ordered_sum(x.reshape((-1, spp) + x.shape[1:]), axis=1) / spp
+    return mean(rgb), mean(alpha)
 
 
 def _trace_fn(cfg: Config, plain: bool):

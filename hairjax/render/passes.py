@@ -38,7 +38,7 @@ class Lights:
     radiance: jax.Array  # [NL, 3] float32 colour x intensity
 
     @classmethod
-    def from_config(cls, lights) -> "Lights":
+    def from_config(cls, lights) -> Lights:
         is_point = np.array([lc.kind == "point" for lc in lights], bool)
         vec = np.array(
             [lc.position if lc.kind == "point" else lc.direction for lc in lights], np.float32
@@ -122,7 +122,8 @@ def shading_pass(prims, lights, shading, view_dirs, frag_prim, frag_weight, frag
         cols = jax.vmap(point_color, in_axes=(0, None, 0, None))(pts, jnp.maximum(prim, 0), tr,
                                                                   view)
         w = ok.astype(jnp.float32)
-        return jnp.sum(cols * w[:, None], axis=0) / jnp.maximum(jnp.sum(w), 1.0)
+        return shademod.ordered_sum(cols * w[:, None], axis=0) / jnp.maximum(
+            shademod.ordered_sum(w), 1.0)
 
     def sample(view, prim, weight, t, at, pts, ok, tr):
         cols = jax.vmap(fragment_color, in_axes=(0, 0, 0, 0, None))(pts, ok, prim, tr, view)

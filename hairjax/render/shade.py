@@ -32,6 +32,24 @@ import jax.numpy as jnp
 MIN_LIGHT_DIST = 1e-6
 
 
+def ordered_sum(x, axis=-1):
+    """Sum along ``axis`` in a fixed pairwise order (halving, zero-padded to a power of two).
+
+    ``jnp.sum`` leaves the order to XLA, which picks it from the whole array's shape, so the same
+    pixel summed inside tiles of different sizes could differ in the last bit; with this order
+    every image is bit-identical whatever the tile size.
+    """
+    x = jnp.moveaxis(jnp.asarray(x), axis, 0)
+    n = x.shape[0]
+    size = 1 << max(0, (n - 1).bit_length())
+    if size != n:
+        x = jnp.concatenate([x, jnp.zeros((size - n,) + x.shape[1:], x.dtype)])
+    while x.shape[0] > 1:
+        half = x.shape[0] // 2
+        x = x[:half] + x[half:]
+    return x[0]
+
+
 def dot3(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
@@ -118,7 +136,7 @@ def shade_point(p, tangent, view_dir, base_color, light_dirs, light_radiance, sh
     out = []
     for base, rad in zip(base_color, light_radiance, strict=True):
         rad = jnp.asarray(rad, jnp.float32)
-        lit = jnp.sum(w * rad * (base * diffuse * sin_tl + specular * spec), axis=-1)
+        lit = ordered_sum(w * rad * (base * diffuse * sin_tl + specular * spec), axis=-1)
         out.append(jnp.asarray(base, jnp.float32) * ambient + lit)
     return tuple(out)
 
@@ -131,5 +149,5 @@ def composite(colors, alphas, vis, background, total_trans):
     """
     colors = jnp.asarray(colors, jnp.float32)
     weight = (jnp.asarray(alphas, jnp.float32) * jnp.asarray(vis, jnp.float32))[:, None]
-    return (jnp.sum(colors * weight, axis=0)
+    return (ordered_sum(colors * weight, axis=0)
             + jnp.asarray(background, jnp.float32) * jnp.asarray(total_trans, jnp.float32))

@@ -1,0 +1,129 @@
+"""End-to-end renders on a tiny procedural scene: invariances, outputs, errors."""
+
+import functools
+import json
+
+import numpy as np
+
+from hairjax import cli
+from hairjax.config import config_from_dict
+from hairjax.render import driver
+from hairjax.render.output import read_exr
+
+BASE = {
+    "name": "tiny",
+    "scene": {"procedural": "straight", "scale": 0.02},
+    "image": {"width": 20, "height": 20, "background": [0.2, 0.3, 0.4]},
+    "render": {"method": "ray", "rate": 2, "cutoff": "exact", "lanes": 128},
+}
+
+
+def cfg(**render):
+    raw = json.loads(json.dumps(BASE))
+    raw["render"].update(render)
+    return config_from_dict(raw)
+
+
+@functools.cache
+def scene(variant):
+    return driver.prepare(cfg(bvh=variant))
+
+
+@functools.cache
+def rendered(variant="aabb", tile_pixels=0, plain=False, seed=0):
+    c = cfg(bvh=variant, tile_pixels=tile_pixels, seed=seed)
+    return driver.render(c, scene(variant), plain=plain)
+
+
+def test_image_is_finite_and_shows_hair_over_background():
+    out = rendered()
+    img, alpha = out["image"], out["alpha"]
+    assert img.shape == (20, 20, 3) and np.isfinite(img).all() and (img >= 0).all()
+    assert ((alpha >= 0) & (alpha <= 1)).all()
+    assert 0.05 < alpha.mean() < 0.95  # auto framing puts hair and background in view
+    bg = alpha < 1e-6
+    np.testing.assert_allclose(img[bg], np.broadcast_to([0.2, 0.3, 0.4], img[bg].shape),
+                               rtol=1e-6)
+    assert out["counters"]["node_tests_per_pixel"] > out["counters"]["prim_tests_per_pixel"] > 0
+    assert set(out["timings"]) >= {"trace", "transmittance", "shading", "total", "compile"}
+
+
+def test_aabb_and_hybrid_give_the_same_image_with_fewer_tests():
+    a, h = rendered("aabb"), rendered("hybrid")
+    np.testing.assert_allclose(a["image"], h["image"], rtol=1e-6, atol=1e-7)
+    assert h["counters"]["prim_tests_per_pixel"] < a["counters"]["prim_tests_per_pixel"]
+    assert h["bvh"]["obb_leaves"] > 0 and a["bvh"]["obb_leaves"] == 0
+
+
+def test_deterministic_across_runs_and_tile_sizes():
+    a = rendered()
+    again = driver.render(cfg(bvh="aabb"), scene("aabb"))
+    np.testing.assert_array_equal(a["image"], again["image"])
+    tiled = rendered(tile_pixels=100)  # rounded up to 128 pixels: 4 tiles, the last padded
+    assert tiled["tiles"] == 4 and a["tiles"] == 1
+    np.testing.assert_array_equal(a["image"], tiled["image"])
+    np.testing.assert_array_equal(a["tests"], tiled["tests"])
+    other_seed = rendered(seed=1)
+    assert not np.array_equal(a["image"], other_seed["image"])
+
+
+def test_lane_pool_matches_the_plain_vmapped_loop():
+    np.testing.assert_array_equal(rendered()["image"], rendered(plain=True)["image"])
+
+
+def test_no_self_shadowing_acne():
+    """A point light at the camera: the shadow ray from each sample's nearest hit runs
+    back along the primary ray, which met nothing before that hit, so it must arrive unshadowed;
+    a shadow ray that re-hit the segment it leaves would get the hair's transparency instead."""
+    import jax.numpy as jnp
+
+    from hairjax.config import LightConfig
+    from hairjax.render.passes import Lights
+
+    c = cfg(bvh="aabb")
+    sc = scene("aabb")
+    trace, _ = driver._trace_fn(c, False)
+    ids = np.arange(400)
+    frags = trace(sc.tree, sc.prims, sc.camera, jnp.asarray(ids % 20, jnp.int32),
+                  jnp.asarray(ids // 20, jnp.int32), jnp.int32(0))
+    behind = Lights.from_config([LightConfig(kind="point",
+                                             position=tuple(float(v) for v in sc.camera.position))])
+    trans, _ = driver._transmittance(sc.tree, sc.prims, behind, frags, threshold=0.05,
+                                     lanes=128, refill_every=4)
+    first = np.asarray(trans)[:, 0, 0, 0]
+    hit = np.asarray(frags["frag_prim"])[:, 0] >= 0
+    assert hit.sum() > 100
+    assert np.mean(first[hit] == 1.0) > 0.98
+    assert first[hit].min() > 0.05
+
+
+def test_cli_render_writes_exr_png_json(tmp_path, capsys):
+    code = cli.main(["render", "straight", "--quiet", "--out", str(tmp_path),
+                     "--set", "scene.scale=0.02", "--set", "image.width=20",
+                     "--set", "image.height=20", "--set", "render.method=ray",
+                     "--set", "render.rate=2", "--set", "render.cutoff=exact",
+                     "--set", "render.lanes=128", "--set", "render.bvh=aabb",
+                     "--set", "image.background=[0.2,0.3,0.4]"])
+    assert code == 0
+    meta = json.loads((tmp_path / "straight.json").read_text())
+    assert set(meta["timings"]) >= {"trace", "transmittance", "shading", "total", "compile"}
+    assert set(meta["counters"]) >= {"node_tests_per_pixel", "prim_tests_per_pixel"}
+    assert meta["config"]["render"]["rate"] == 2 and meta["bvh"]["nodes"] > 0
+    assert meta["rays_per_second"] > 0
+    img = read_exr(tmp_path / "straight.exr")
+    np.testing.assert_array_equal(img, rendered()["image"])
+    assert (tmp_path / "straight.png").stat().st_size > 0
+
+
+def test_cli_render_errors_leave_nothing(tmp_path, capsys, monkeypatch):
+    assert cli.main(["render", "straight", "--out", str(tmp_path),
+                     "--set", "render.rate=0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "render.rate" in err[0]
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(driver, "render", interrupted)
+    assert cli.main(["render", "straight", "--quiet", "--out", str(tmp_path)]) == 130
+    assert list(tmp_path.iterdir()) == []
