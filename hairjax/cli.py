@@ -274,10 +274,24 @@ def _enable_compilation_cache() -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
+def _one_device_per_core() -> None:
+    """Ask XLA for one host device per CPU core before jax starts (the renderer splits each
+    tile over the devices; one XLA:CPU computation of its kind runs on one core). A user's own
+    XLA_FLAGS device count, or HAIRJAX_DEVICES, wins; it has no effect once jax is running."""
+    import os
+
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" in flags or "jax" in sys.modules:
+        return
+    count = os.environ.get("HAIRJAX_DEVICES") or str(os.cpu_count() or 1)
+    os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={count}".strip()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand; return its exit code (argparse's own usage errors exit 2 too)."""
     args = build_parser().parse_args(argv)
-    if args.command in ("bvh", "render"):
+    if args.command in ("bvh", "render", "experiment"):
+        _one_device_per_core()
         _enable_compilation_cache()
     try:
         return COMMANDS[args.command].run(args)

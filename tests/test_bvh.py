@@ -248,3 +248,23 @@ def test_aabb_layout_has_no_obb_data_and_threads_depth_first():
             assert skip[i + 1] < skip[i]  # the left child's subtree ends inside i's
     slot = np.asarray(mixed.obb_slot)
     assert (slot[np.asarray(mixed.prim) < 0] == -1).all()
+
+
+def test_near_first_layout_orders_children_by_distance_to_the_eye():
+    p0, p1, r, lo, hi = segments(300, seed=3)
+    bvh = build.build(lo, hi, 0.5 * (p0 + p1))
+    eye = np.array([3.0, -2.0, 0.5], np.float32)
+    kids = np.asarray(layout.near_first(bvh.children, bvh.lo, bvh.hi, jnp.asarray(eye)))
+    blo, bhi = np.asarray(bvh.lo), np.asarray(bvh.hi)
+
+    def dist(c):
+        return np.sum(np.maximum(np.maximum(blo[c] - eye, eye - bhi[c]), 0.0) ** 2)
+
+    internal = kids[:, 0] >= 0
+    assert all(dist(a) <= dist(b) for a, b in kids[internal])
+    assert (np.sort(kids, axis=1) == np.sort(np.asarray(bvh.children), axis=1)).all()
+    t = layout.thread(bvh, eye=eye)
+    prim, skip = np.asarray(t.prim), np.asarray(t.skip)
+    assert sorted(prim[prim >= 0].tolist()) == list(range(300))
+    leaves = np.flatnonzero(prim >= 0)
+    np.testing.assert_array_equal(skip[leaves], leaves + 1)

@@ -127,3 +127,25 @@ def test_cli_render_errors_leave_nothing(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(driver, "render", interrupted)
     assert cli.main(["render", "straight", "--quiet", "--out", str(tmp_path)]) == 130
     assert list(tmp_path.iterdir()) == []
+
+
+def test_two_host_devices_give_the_same_image(tmp_path):
+    """Tiles split over two devices (one per core) render the same bits as one device."""
+    import os
+    import subprocess
+    import sys
+    import textwrap
+
+    script = textwrap.dedent(f"""
+        import sys, numpy as np, jax
+        sys.path.insert(0, {str(os.path.dirname(__file__))!r})
+        from test_render import cfg
+        from hairjax.render import driver
+        out = driver.render(cfg(bvh="aabb"))
+        assert out["devices"] == 2, jax.devices()
+        np.save({str(tmp_path / "img.npy")!r}, out["image"])
+    """)
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+           "JAX_PLATFORMS": "cpu"}
+    subprocess.run([sys.executable, "-c", script], check=True, env=env, timeout=600)
+    np.testing.assert_array_equal(np.load(tmp_path / "img.npy"), rendered()["image"])

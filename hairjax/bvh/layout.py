@@ -77,11 +77,37 @@ def preorder(children, parent, size):
     return pos
 
 
-def thread(bvh: Bvh, obb: ObbLeaves | None = None) -> Threaded:
-    """Reorder ``bvh`` depth-first and attach OBB leaf data (hybrid) or none (AABB)."""
+@jax.jit
+def near_first(children, lo, hi, eye):
+    """Children swapped so the one nearer ``eye`` [3] comes first (ties: nearer centre).
+
+    A stackless walk cannot choose the near child per ray, but every primary ray starts at the
+    eye: visiting the nearer subtree first finds near hits early, and the cut-off distance then
+    culls the far subtree. For the rays of one pinhole camera this is the order a per-ray
+    ordered traversal would take at almost every node.
+    """
+    c = jnp.maximum(children, 0)
+    e = eye[None, None, :]
+    gap = jnp.maximum(jnp.maximum(lo[c] - e, e - hi[c]), 0.0)  # [N, 2, 3]
+    dist = jnp.sum(gap * gap, axis=-1)
+    centre = 0.5 * (lo[c] + hi[c]) - e
+    cdist = jnp.sum(centre * centre, axis=-1)
+    swap = (dist[:, 1] < dist[:, 0]) | ((dist[:, 1] == dist[:, 0]) & (cdist[:, 1] < cdist[:, 0]))
+    swap = swap & (children[:, 0] >= 0)
+    return jnp.where(swap[:, None], children[:, ::-1], children)
+
+
+def thread(bvh: Bvh, obb: ObbLeaves | None = None, eye=None) -> Threaded:
+    """Reorder ``bvh`` depth-first and attach OBB leaf data (hybrid) or none (AABB).
+
+    With ``eye`` (a camera position), each node's nearer child comes first (``near_first``).
+    """
     n = bvh.num_prims
     num = bvh.num_nodes
-    pos = preorder(bvh.children, bvh.parent, bvh.size)
+    children = bvh.children
+    if eye is not None:
+        children = near_first(children, bvh.lo, bvh.hi, jnp.asarray(eye, jnp.float32))
+    pos = preorder(children, bvh.parent, bvh.size)
     skip_of = pos + 2 * bvh.size - 1  # a subtree of s leaves spans 2s - 1 nodes
     leaf_prim = jnp.concatenate([jnp.full((n - 1,), -1, jnp.int32), bvh.perm])
     scatter = lambda a: jnp.zeros_like(a).at[pos].set(a)

@@ -43,8 +43,9 @@ class Scene:
     bvh: dict  # stats and build seconds
 
 
-def build_tree(segments, variant: str, rounds: int, obb_factor: float):
-    """(Threaded tree, stats dict) for ``variant`` "aabb" or "hybrid"."""
+def build_tree(segments, variant: str, rounds: int, obb_factor: float, eye=None):
+    """(Threaded tree, stats dict) for ``variant`` "aabb" or "hybrid"; ``eye`` orders each
+    node's children near-first for a camera at that point (``layout.near_first``)."""
     lo, hi = segments.bounds()
     times = {}
     t0 = time.perf_counter()
@@ -58,7 +59,7 @@ def build_tree(segments, variant: str, rounds: int, obb_factor: float):
                                    factor=obb_factor)
         jax.block_until_ready(obb)
         times["obb"] = time.perf_counter() - t0
-    tree = layout.thread(bvh, obb)
+    tree = layout.thread(bvh, obb, eye)
     nbytes = tree.nbytes()
     stats = {
         "variant": variant,
@@ -76,10 +77,10 @@ def build_tree(segments, variant: str, rounds: int, obb_factor: float):
 def prepare(cfg: Config) -> Scene:
     hair = load_hair(cfg.scene)
     segments = segments_of(hair, cfg.scene.radius_factor)
-    tree, stats = build_tree(segments, cfg.render.bvh, cfg.render.trbvh_rounds,
-                             cfg.render.obb_factor)
     lo, hi = segments.bounds()
     cam = camera_from_config(cfg.camera, cfg.image.width, cfg.image.height, lo.min(0), hi.max(0))
+    tree, stats = build_tree(segments, cfg.render.bvh, cfg.render.trbvh_rounds,
+                             cfg.render.obb_factor, eye=cam.position)
     return Scene(
         prims=Prims.from_segments(segments),
         tree=tree,
@@ -93,7 +94,8 @@ def prepare(cfg: Config) -> Scene:
 TILE_ALIGN = 64
 
 
-def tile_pixels(cfg: Config, samples_per_pixel: int, points_per_fragment: int) -> int:
+def tile_pixels(cfg: Config, samples_per_pixel: int, points_per_fragment: int,
+                devices: int = 1) -> int:
     """Pixels per tile: the config's, or as many as the memory budget allows; rounded up to a
     multiple of TILE_ALIGN.
 
@@ -102,16 +104,17 @@ def tile_pixels(cfg: Config, samples_per_pixel: int, points_per_fragment: int) -
     the vector width each pixel takes the same path whatever the tile size, so images are
     bit-identical across tile sizes.
     """
+    align = TILE_ALIGN * devices
     if cfg.render.tile_pixels:
-        return -(-cfg.render.tile_pixels // TILE_ALIGN) * TILE_ALIGN
+        return -(-cfg.render.tile_pixels // align) * align
     per_sample = BYTES_PER_SAMPLE_BASE + (
         cfg.render.fragments * points_per_fragment * len(cfg.lights) * BYTES_PER_SHADOW_RAY
     )
     budget = cfg.render.memory_budget_mb * (1 << 20)
     samples = max(1, min(MAX_TILE_SAMPLES, budget // per_sample))
     total = cfg.image.width * cfg.image.height
-    pixels = max(1, min(total, samples // samples_per_pixel))
-    return int(-(-pixels // TILE_ALIGN) * TILE_ALIGN)
+    pixels = max(1, min(total, samples * devices // samples_per_pixel))
+    return int(-(-pixels // align) * align)
 
 
 @functools.partial(jax.jit, static_argnames=("threshold", "lanes", "refill_every"))
@@ -142,6 +145,58 @@ def _trace_fn(cfg: Config, plain: bool):
     return cone_trace_fn(cfg, plain), r.shading_points
 
 
+def _spread(trace, transmit, shade, devices):
+    """The three passes split over ``devices`` by pixel (``shard_map``), the scene replicated.
+
+    On a CPU, XLA runs one computation of this kind on one core; one host device per core
+    (``--xla_force_host_platform_device_count``, set by the CLI) each with its own lane pool
+    uses them all, and the same code spreads a tile over several GPUs or TPUs.
+    """
+    if len(devices) == 1:
+        return trace, transmit, shade
+    from jax.sharding import Mesh
+    from jax.sharding import PartitionSpec as P
+
+    mesh = Mesh(np.array(devices), ("d",))
+    rep, split = P(), P("d")
+
+    def spread(fn, ins, outs):
+        return jax.shard_map(fn, mesh=mesh, in_specs=ins, out_specs=outs, check_vma=False)
+
+    return (
+        spread(trace, (rep, rep, rep, split, split, rep), split),
+        spread(transmit, (rep, rep, rep, split), (split, split)),
+        spread(shade, (rep, rep, split, split, rep), (split, split)),
+    )
+
+
+_COMPILED: dict = {}
+
+
+def _signature(tree):
+    leaves, structure = jax.tree_util.tree_flatten(tree)
+    return structure, tuple((tuple(a.shape), str(a.dtype)) for a in leaves)
+
+
+def _compiled(cfg, plain, per_tile, devices, passes, args, scene, background):
+    """The three passes compiled ahead of time, cached across renders of the same settings and
+    shapes (a rate sweep over one scene compiles each rate once, not once per render)."""
+    key = (cfg.render, cfg.shading, plain, per_tile, tuple(devices), _signature(args),
+           _signature((scene.lights, background)))
+    if key in _COMPILED:
+        return _COMPILED[key]
+    trace, transmit, shade = passes
+    out = {"trace": jax.jit(trace).lower(*args).compile()}
+    frags_shape = jax.eval_shape(trace, *args)
+    out["transmittance"] = jax.jit(transmit).lower(
+        scene.tree, scene.prims, scene.lights, frags_shape).compile()
+    trans_shape = jax.eval_shape(transmit, scene.tree, scene.prims, scene.lights, frags_shape)
+    out["shading"] = jax.jit(shade).lower(
+        scene.prims, scene.lights, frags_shape, trans_shape[0], background).compile()
+    _COMPILED[key] = out
+    return out
+
+
 class _Clock:
     """Per-phase wall time, each phase synchronised so the times do not bleed into each other."""
 
@@ -165,12 +220,14 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
     trace, points_per_fragment = _trace_fn(cfg, plain)
     width, height = cfg.image.width, cfg.image.height
     total = width * height
-    per_tile = tile_pixels(cfg, spp, points_per_fragment)
+    devices = jax.devices()
+    per_tile = tile_pixels(cfg, spp, points_per_fragment, len(devices))
     starts = list(range(0, total, per_tile))
     background = jnp.asarray(cfg.image.background, jnp.float32)
     transmit = functools.partial(_transmittance, threshold=r.shadow_threshold, lanes=r.lanes,
                                  refill_every=r.refill_every)
     shade = functools.partial(_shade, shading=cfg.shading, spp=spp)
+    trace, transmit, shade = _spread(trace, transmit, shade, devices)
 
     image = np.zeros((total, 3), np.float32)
     alpha = np.zeros((total,), np.float32)
@@ -189,14 +246,8 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
         args = (scene.tree, scene.prims, scene.camera, px, py, jnp.int32(r.seed))
         if compiled is None:
             t0 = time.perf_counter()
-            compiled = {"trace": jax.jit(trace).lower(*args).compile()}
-            frags_shape = jax.eval_shape(trace, *args)
-            compiled["transmittance"] = jax.jit(transmit).lower(
-                scene.tree, scene.prims, scene.lights, frags_shape).compile()
-            trans_shape = jax.eval_shape(transmit, scene.tree, scene.prims, scene.lights,
-                                         frags_shape)
-            compiled["shading"] = jax.jit(shade).lower(
-                scene.prims, scene.lights, frags_shape, trans_shape[0], background).compile()
+            compiled = _compiled(cfg, plain, per_tile, devices, (trace, transmit, shade), args,
+                                 scene, background)
             t_compile = time.perf_counter() - t0
         frags = clock.run("trace", compiled["trace"], *args)
         trans, stests = clock.run("transmittance", compiled["transmittance"], scene.tree,
@@ -210,7 +261,8 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
         tests[sl] = t[:count]
         ov = np.asarray(frags["overflow"]).reshape(per_tile, spp)[:count]
         overflow += int((ov > 0).sum())
-        shadow_tests += np.asarray(stests)  # padded pixels count twice: negligible, documented
+        # (padded pixels of the last tile count twice here: negligible for a total)
+        shadow_tests += np.asarray(stests).reshape(-1, 2).sum(axis=0)
         bar.update(1)
     bar.close()
     seconds = sum(clock.times.values())
@@ -230,6 +282,7 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
         "status": {"fragment_overflow_samples": overflow, "samples": samples},
         "rays_per_second": samples / max(clock.times["trace"], 1e-9),
         "tiles": len(starts),
+        "devices": len(devices),
         "tile_pixels": per_tile,
         "bvh": scene.bvh,
         "strands": scene.num_strands,
