@@ -251,7 +251,7 @@ def test_aabb_layout_has_no_obb_data_and_threads_depth_first():
 
 
 def test_near_first_layout_orders_children_by_distance_to_the_eye():
-    p0, p1, r, lo, hi = segments(300, seed=3)
+    p0, p1, _, lo, hi = segments(300, seed=3)
     bvh = build.build(lo, hi, 0.5 * (p0 + p1))
     eye = np.array([3.0, -2.0, 0.5], np.float32)
     kids = np.asarray(layout.near_first(bvh.children, bvh.lo, bvh.hi, jnp.asarray(eye)))

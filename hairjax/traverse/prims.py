@@ -7,16 +7,17 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from hairjax.geometry.aabb import ray_aabb
 from hairjax.geometry.cylinder import ray_cylinder
 from hairjax.geometry.obb import ray_obb
 from hairjax.hair import Segments
-from hairjax.geometry.aabb import ray_aabb
 
 
 @functools.partial(
     jax.tree_util.register_dataclass,
-    data_fields=["p0", "p1", "radius", "transparency", "colors"],
+    data_fields=["p0", "p1", "radius", "transparency", "colors", "ends"],
     meta_fields=["default_transparency", "default_color"],
 )
 @dataclasses.dataclass(frozen=True)
@@ -30,10 +31,15 @@ class Prims:
     colors: jax.Array | None  # [E, 3] float32, or None: default_color everywhere
     default_transparency: float = 0.0
     default_color: tuple = (1.0, 1.0, 1.0)
+    # [E] int8 strand-end flags (bit 1: p0 is a strand end, bit 2: p1 is), or None: only the
+    # cone tracer's analytic coverage reads them (``hairjax.traverse.cone.strand_ends`` derives
+    # them from segment adjacency when absent).
+    ends: jax.Array | None = None
 
     @classmethod
-    def from_segments(cls, seg: Segments) -> "Prims":
-        opt = lambda a: None if a is None else jnp.asarray(a, jnp.float32)  # noqa: E731
+    def from_segments(cls, seg: Segments, with_ends: bool = False) -> Prims:
+        opt = lambda a: None if a is None else jnp.asarray(a, jnp.float32)
+        ends = jnp.asarray(strand_end_flags(seg.strand)) if with_ends else None
         return cls(
             p0=jnp.asarray(seg.p0, jnp.float32),
             p1=jnp.asarray(seg.p1, jnp.float32),
@@ -42,6 +48,7 @@ class Prims:
             colors=opt(seg.colors),
             default_transparency=float(seg.default_transparency),
             default_color=tuple(float(c) for c in seg.default_color),
+            ends=ends,
         )
 
     def tau(self, prim):
@@ -62,6 +69,20 @@ class Prims:
         ok = n > 0
         s = jnp.where(ok, n, 1.0)
         return tuple(jnp.where(ok, a[i] / s, jnp.float32(i == 2)) for i in range(3))
+
+
+def strand_end_flags(strand) -> np.ndarray:
+    """[E] int8 from the per-segment strand index: bit 1 if a segment is the first of its strand
+    (its p0 is a strand end), bit 2 if it is the last (its p1 is)."""
+    strand = np.asarray(strand)
+    n = strand.shape[0]
+    first = np.ones(n, bool)
+    last = np.ones(n, bool)
+    if n > 1:
+        same = strand[1:] == strand[:-1]
+        first[1:] = ~same
+        last[:-1] = ~same
+    return (first.astype(np.int8) + 2 * last.astype(np.int8)).astype(np.int8)
 
 
 def node_box_hit(tree, i, o, d, inv, tmax):
