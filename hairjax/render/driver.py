@@ -232,7 +232,7 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
     image = np.zeros((total, 3), np.float32)
     alpha = np.zeros((total,), np.float32)
     tests = np.zeros((total, 2), np.int64)
-    shadow_tests = np.zeros((2,), np.int64)
+    shadow_tests = np.zeros((3,), np.int64)
     overflow = 0
     clock = _Clock()
     compiled = None
@@ -262,7 +262,7 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
         ov = np.asarray(frags["overflow"]).reshape(per_tile, spp)[:count]
         overflow += int((ov > 0).sum())
         # (padded pixels of the last tile count twice here: negligible for a total)
-        shadow_tests += np.asarray(stests).reshape(-1, 2).sum(axis=0)
+        shadow_tests += np.asarray(stests).reshape(-1, 3).sum(axis=0)
         bar.update(1)
     bar.close()
     seconds = sum(clock.times.values())
@@ -278,9 +278,12 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
             "prim_tests_per_pixel": float(tests[:, 1].mean()),
             "shadow_node_tests": int(shadow_tests[0]),
             "shadow_prim_tests": int(shadow_tests[1]),
+            "shadow_rays": int(shadow_tests[2]),
         },
         "status": {"fragment_overflow_samples": overflow, "samples": samples},
         "rays_per_second": samples / max(clock.times["trace"], 1e-9),
+        "total_rays_per_second": (samples + int(shadow_tests[2]))
+        / max(clock.times["trace"] + clock.times["transmittance"], 1e-9),
         "tiles": len(starts),
         "devices": len(devices),
         "tile_pixels": per_tile,

@@ -71,7 +71,8 @@ def _towards(lights, p):
 
 def transmittance_pass(tree, prims, lights, points, point_prim, point_ok, *, threshold, lanes,
                        refill_every):
-    """Shadow transmittance [S, K, Q, NL] for shading points [S, K, Q, 3].
+    """Shadow transmittance [S, K, Q, NL] for shading points [S, K, Q, 3], and the counts
+    [3] (node box tests, primitive tests, shadow rays cast).
 
     ``point_prim`` [S, K] is the segment each fragment lies on (excluded from its own shadow
     rays), ``point_ok`` [S, K, Q] marks real points. Invalid points get transmittance 0 and
@@ -96,7 +97,7 @@ def transmittance_pass(tree, prims, lights, points, point_prim, point_ok, *, thr
         res["trans"], mode="drop"
     )
     tests = jnp.sum(jnp.where(live[:, None], res["tests"], 0), axis=0)
-    return trans.reshape(s, k, q, nl), tests
+    return trans.reshape(s, k, q, nl), jnp.concatenate([tests, num[None]])
 
 
 def shading_pass(prims, lights, shading, view_dirs, frag_prim, frag_weight, frag_t, at_state,
