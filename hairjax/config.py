@@ -219,10 +219,10 @@ class RenderConfig:
     coverage_rule: bool = _f(True, _bool, "original code's rule: discard coverage <= 0.3, store "
                              "(hits + 0.2) / 5")
     shading_points: int = _f(4, _choice(3, 4), "hit points shaded per cone fragment")
-    shadows: str = _f("rays", _choice("rays", "volume"), "light transmittance estimate")
+    shadows: str = _f("rays", _choice("rays"), "light transmittance estimate: shadow rays (the "
+                      "paper's method; a volumetric shadow map is planned)")
     lanes: int = _f(2048, _int(1, 1 << 20), "traversal lane-pool size")
     refill_every: int = _f(4, _int(1, 1024), "steps between lane refills")
-    stack_size: int = _f(64, _int(1, 1024), "per-lane traversal stack entries")
     tile_pixels: int = _f(0, _int(0, 1 << 26), "pixels per tile (0: choose from memory_budget_mb)")
     memory_budget_mb: int = _f(2048, _int(1, 1 << 20), "memory a tile may use, MiB")
 

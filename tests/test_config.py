@@ -47,7 +47,7 @@ def test_empty_file_gives_the_documented_defaults(tmp_path):
     assert (r.fragments, r.at_nodes, r.cutoff, r.cutoff_factor) == (8, 8, "paper", 1.13)
     assert (r.shadow_threshold, r.obb_factor, r.trbvh_rounds) == (0.05, 15.0, 3)
     assert (r.coverage, r.coverage_rule, r.shading_points) == ("rays5", True, 4)
-    assert (r.lanes, r.refill_every, r.stack_size, r.tile_pixels) == (2048, 4, 64, 0)
+    assert (r.lanes, r.refill_every, r.tile_pixels) == (2048, 4, 0)
     assert cfg.lights == DEFAULT_LIGHTS
     assert [lt.direction for lt in cfg.lights] == [(-0.4, -0.8, -0.45), (0.7, -0.6, 0.1)]
     assert [lt.intensity for lt in cfg.lights] == [3.0, 1.0]
@@ -222,7 +222,7 @@ background = [0.1, 0.2, 0.3]
 [render]
 method = "ray"
 cutoff = "exact"
-shadows = "volume"
+shadows = "rays"
 [[lights]]
 kind = "point"
 position = [0, 10, 0]
