@@ -63,8 +63,10 @@ def _towards(lights, p):
     def one(j):
         light = _light(lights, j)
         towards, tmax = shademod.light_direction(light, p)
-        return jnp.stack(towards), jnp.minimum(tmax, FAR), jnp.stack(
-            shademod.light_irradiance(light, p))
+        # Irradiance / pi: a white Lambertian surface under irradiance E has radiance E / pi,
+        # which keeps our light intensities on the same scale as the peer renderer's (PEER.md).
+        arriving = jnp.stack(shademod.light_irradiance(light, p)) / jnp.pi
+        return jnp.stack(towards), jnp.minimum(tmax, FAR), arriving
 
     return jax.vmap(one)(jnp.arange(lights.count))
 
