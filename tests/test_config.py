@@ -17,7 +17,8 @@ from hairjax.config import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = sorted((ROOT / "configs").rglob("*.toml"))
+# Render configs; configs/experiments/ holds experiment specs (tests/test_experiments.py).
+SHIPPED = sorted(p for p in (ROOT / "configs").rglob("*.toml") if "experiments" not in p.parts)
 
 
 def write(tmp_path, text: str, name: str = "x.toml") -> Path:

@@ -1,0 +1,248 @@
+"""Cone tracer vs the stochastic ray-traced reference: render time, RMS error, equivalent rate.
+
+    python experiments/bench_cone.py [--size 256] [--rates 1-6] [--ref-rate 16] [--json out.json]
+    python experiments/bench_cone.py --quick      # procedural straight, scale 0.05, 64x64,
+                                                  # rates 1..3, reference 8x8
+
+The full run renders ``straight.hair`` (``configs/scenes/straight_real.toml``: its camera, lights,
+hybrid BVH; found through $HAIRJAX_DATA or ../shared/data/hair) at --size x --size with the cone
+tracer at rates 1x1..6x6 for both coverage modes, and the reference (method "ray", rate 16, same
+camera) twice, with seeds 0 and 1.
+
+* RMS: over all pixels and channels of clip(image, 0, 1), in percent of the [0, 1] range,
+  against the seed-0 reference.
+* Equivalence rule: a cone image is equivalent to the reference when its RMS to the seed-0
+  reference is at most the reference's own seed-to-seed RMS (seed 0 vs seed 1). Since the
+  cone's RMS contains the seed-0 image's noise s once and the seed-to-seed RMS contains it
+  twice (sqrt(2) s), this says: the cone's bias is at most one reference's noise.
+* Times: the driver's trace + transmittance + shading seconds (compile excluded, reported
+  apart; with --repeat N the fastest of N renders); speedup = reference seconds / cone seconds at the lowest equivalent rate.
+* Also: rays5 with the paper's coverage rule off at 2x2 (the rule's effect on RMS).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from hairjax.config import config_from_dict, load_config
+from hairjax.errors import ConfigError
+from hairjax.render.driver import prepare, render
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def rms_percent(a, b):
+    a, b = (np.clip(np.asarray(x, np.float64), 0.0, 1.0) for x in (a, b))
+    return 100.0 * float(np.sqrt(np.mean((a - b) ** 2)))
+
+
+def parse_rates(text):
+    if not text.strip():
+        return []
+    if "-" in text:
+        lo, hi = (int(x) for x in text.split("-"))
+        return list(range(lo, hi + 1))
+    return [int(x) for x in text.split(",")]
+
+
+def parse_overrides(text):
+    """'cutoff=exact,fragments=32' -> {'cutoff': 'exact', 'fragments': 32}."""
+    out = {}
+    for item in filter(None, (x.strip() for x in text.split(","))):
+        key, _, val = item.partition("=")
+        out[key.strip()] = int(val) if val.strip().lstrip("-").isdigit() else val.strip()
+    return out
+
+
+def base_config(args):
+    if args.quick:
+        return config_from_dict({
+            "name": "bench_cone_quick",
+            "scene": {"procedural": "straight", "scale": 0.05},
+            "image": {"width": args.size, "height": args.size},
+            "render": {"method": "cone", "rate": 2, "bvh": args.bvh},
+        })
+    cfg = load_config(ROOT / "configs" / "scenes" / "straight_real.toml",
+                      [f"image.width={args.size}", f"image.height={args.size}",
+                       f'render.bvh="{args.bvh}"'])
+    return cfg
+
+
+def with_render(cfg, **kw):
+    return dataclasses.replace(cfg, render=dataclasses.replace(cfg.render, **kw))
+
+
+def run_one(cfg, scene, label, log, repeat=1):
+    t0 = time.perf_counter()
+    out = render(cfg, scene)
+    wall = time.perf_counter() - t0
+    tm = out["timings"]
+    for _ in range(repeat - 1):  # the fastest of `repeat` renders (compiled once, then cached)
+        again = render(cfg, scene)
+        if again["timings"]["total"] < tm["total"]:
+            tm = {**again["timings"], "compile": tm["compile"]}
+    row = {
+        "label": label,
+        "method": cfg.render.method,
+        "rate": cfg.render.rate,
+        "coverage": cfg.render.coverage if cfg.render.method == "cone" else None,
+        "coverage_rule": cfg.render.coverage_rule if cfg.render.method == "cone" else None,
+        "seed": cfg.render.seed,
+        "seconds": tm["total"],
+        "trace": tm["trace"],
+        "transmittance": tm["transmittance"],
+        "shading": tm["shading"],
+        "compile": tm["compile"],
+        "wall": wall,
+        "node_tests_per_pixel": out["counters"]["node_tests_per_pixel"],
+        "prim_tests_per_pixel": out["counters"]["prim_tests_per_pixel"],
+        "overflow_samples": out["status"]["fragment_overflow_samples"],
+        "samples": out["status"]["samples"],
+    }
+    log(f"# {label}: {tm['total']:.2f} s (+{tm['compile']:.1f} s compile), "
+        f"{row['node_tests_per_pixel']:.0f} node / {row['prim_tests_per_pixel']:.1f} prim "
+        f"tests per pixel")
+    return row, out["image"]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="procedural scene, 64x64, rates 1..3, "
+                    "reference 8x8")
+    ap.add_argument("--size", type=int, default=None, help="image width = height (256; quick 64)")
+    ap.add_argument("--rates", default=None, help="cone rates, e.g. 1-6 or 1,2,4 (quick 1-3)")
+    ap.add_argument("--ref-rate", type=int, default=None, help="reference rate (16; quick 8)")
+    ap.add_argument("--repeat", type=int, default=1, help="renders per run; the fastest is "
+                    "reported (the machine's other load makes single timings noisy)")
+    ap.add_argument("--bvh", default="hybrid", choices=("aabb", "hybrid"))
+    ap.add_argument("--tuned", default="cutoff=exact,fragments=32,at_nodes=16",
+                    help="render overrides of the extra analytic runs (beyond the paper)")
+    ap.add_argument("--tuned-rates", default="", help="rates of the extra analytic runs, e.g. "
+                    "1-3 (default: none)")
+    ap.add_argument("--json", default=None, help="write all rows and the summary here")
+    ap.add_argument("--save-images", default=None, help="folder for .npy images")
+    args = ap.parse_args(argv)
+    args.size = args.size or (64 if args.quick else 256)
+    rates = parse_rates(args.rates or ("1-3" if args.quick else "1-6"))
+    ref_rate = args.ref_rate or (8 if args.quick else 16)
+
+    def log(msg):
+        print(msg, file=sys.stderr, flush=True)
+
+    try:
+        cfg = base_config(args)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    scene = prepare(cfg)
+    log(f"# scene: {scene.num_strands} strands, {scene.bvh['leaves']} segments, "
+        f"{scene.bvh['variant']} BVH ({scene.bvh['obb_leaves']} OBB leaves), "
+        f"prepared in {time.perf_counter() - t0:.1f} s")
+    print(f"# bench_cone {'quick' if args.quick else 'full'}: {cfg.scene.file or 'procedural '}"
+          f"{cfg.scene.procedural or ''} scale {cfg.scene.scale:g}, {args.size}x{args.size}, "
+          f"{scene.num_strands} strands / {scene.bvh['leaves']} segments, {args.bvh} BVH; "
+          f"jax {jax.__version__} {jax.default_backend()} python {platform.python_version()} "
+          f"{platform.machine()}")
+
+    images = {}
+    rows = []
+    for seed in (0, 1):
+        row, img = run_one(with_render(cfg, method="ray", rate=ref_rate, seed=seed), scene,
+                           f"ray {ref_rate}x{ref_rate} seed {seed}", log, args.repeat)
+        rows.append(row)
+        images[("ref", seed)] = img
+    ref = images[("ref", 0)]
+    noise = rms_percent(ref, images[("ref", 1)])
+    rows[0]["rms"] = 0.0
+    rows[1]["rms"] = noise
+    ref_seconds = rows[0]["seconds"]
+
+    log(f"# reference seed-to-seed RMS {noise:.3f}%")
+    runs = [(cov, rate, True, {}) for cov in ("rays5", "analytic") for rate in rates]
+    runs.append(("rays5", 2, False, {}))
+    tuned = parse_overrides(args.tuned)
+    runs += [("analytic", rate, True, tuned) for rate in parse_rates(args.tuned_rates)]
+    for cov, rate, rule, extra in runs:
+        tag = "".join(f" {k}={v}" for k, v in extra.items())
+        label = f"cone {cov}{'' if rule else ' rule-off'}{tag} {rate}x{rate}"
+        row, img = run_one(with_render(cfg, method="cone", rate=rate, coverage=cov,
+                                       coverage_rule=rule, **extra), scene, label, log,
+                           args.repeat)
+        row["rms"] = rms_percent(img, ref)
+        row["speedup"] = ref_seconds / max(row["seconds"], 1e-9)
+        row["tuned"] = bool(extra)
+        log(f"#   RMS {row['rms']:.3f}%, {row['speedup']:.2f}x faster than the reference")
+        rows.append(row)
+        images[(cov, rate, rule, *extra.values())] = img
+
+    if args.save_images:
+        out = Path(args.save_images)
+        out.mkdir(parents=True, exist_ok=True)
+        for key, img in images.items():
+            np.save(out / ("_".join(str(k) for k in key) + ".npy"), img)
+
+    head = (f"{'run':<52}{'seconds':>9}{'compile':>9}{'RMS %':>8}{'vs ref':>8}"
+            f"{'nodes/px':>10}{'prims/px':>10}{'overflow':>10}")
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        sp = f"{r['speedup']:.2f}x" if "speedup" in r else "-"
+        print(f"{r['label']:<52}{r['seconds']:>9.2f}{r['compile']:>9.1f}{r['rms']:>8.3f}"
+              f"{sp:>8}{r['node_tests_per_pixel']:>10.0f}{r['prim_tests_per_pixel']:>10.1f}"
+              f"{r['overflow_samples']:>10}")
+    summary = {"reference_seed_to_seed_rms": noise, "reference_seconds": ref_seconds,
+               "rule": "RMS(cone, ref seed 0) <= RMS(ref seed 0, ref seed 1)"}
+    print(f"# equivalence rule: RMS(cone, reference seed 0) <= the reference's seed-to-seed RMS "
+          f"= {noise:.3f}%")
+    for cov in ("rays5", "analytic"):
+        eq = [r for r in rows if r.get("coverage") == cov and r["coverage_rule"]
+              and not r["tuned"] and r["rms"] <= noise]
+        best = min(eq, key=lambda r: r["rate"]) if eq else None
+        summary[cov] = None if best is None else {
+            "rate": best["rate"], "rms": best["rms"], "seconds": best["seconds"],
+            "speedup": best["speedup"]}
+        if best is None:
+            closest = min((r for r in rows if r.get("coverage") == cov and r["coverage_rule"]
+                           and not r["tuned"]), key=lambda r: r["rms"])
+            print(f"# {cov}: no rate in {rates[0]}..{rates[-1]} is equivalent (lowest RMS "
+                  f"{closest['rms']:.3f}% at {closest['rate']}x{closest['rate']})")
+        else:
+            print(f"# {cov}: lowest equivalent rate {best['rate']}x{best['rate']} (RMS "
+                  f"{best['rms']:.3f}%), {best['seconds']:.2f} s vs reference "
+                  f"{ref_seconds:.2f} s: speedup {best['speedup']:.2f}x")
+    tuned_eq = [r for r in rows if r.get("tuned") and r["rms"] <= noise]
+    if any(r.get("tuned") for r in rows):
+        best = min(tuned_eq, key=lambda r: r["rate"]) if tuned_eq else None
+        summary["analytic_tuned"] = None if best is None else {
+            "rate": best["rate"], "rms": best["rms"], "seconds": best["seconds"],
+            "speedup": best["speedup"], "overrides": tuned}
+        print(f"# analytic with {args.tuned}: " + (
+            "no rate equivalent" if best is None else
+            f"lowest equivalent rate {best['rate']}x{best['rate']} (RMS {best['rms']:.3f}%), "
+            f"speedup {best['speedup']:.2f}x"))
+    on = next((r for r in rows if r.get("coverage") == "rays5" and r["rate"] == 2
+               and r["coverage_rule"] and not r["tuned"]), None)
+    off = next((r for r in rows if r.get("coverage") == "rays5" and r["rate"] == 2
+                and r["coverage_rule"] is False), None)
+    if on and off:
+        summary["coverage_rule_2x2"] = {"on": on["rms"], "off": off["rms"]}
+        print(f"# coverage rule at 2x2 (rays5): RMS {on['rms']:.3f}% with, {off['rms']:.3f}% "
+              f"without")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"rows": rows, "summary": summary,
+                                               "config": cfg.to_dict()}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

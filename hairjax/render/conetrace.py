@@ -1,0 +1,80 @@
+"""The cone tracer (paper section 2, Algorithm 1): one cone per pixel or sub-pixel.
+
+Each of the rate x rate sub-pixel cones (``camera.tile_cones``, not jittered: the cone covers the
+whole sub-pixel) walks the BVH with ``traverse.cone.cone_kernel``; the k nearest fragments carry
+their coverage f and up to Q stored shading points, and every fragment enters the AT structure
+with tau = (1 - f) + f * transparency. The pass returns the same per-sample dict as
+``raytrace.ray_trace_pass``, so the shared transmittance and shading passes consume it unchanged:
+``frag_weight`` = f * (1 - transparency), Q = ``render.shading_points`` points per fragment.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from hairjax.camera import tile_cones
+from hairjax.traverse.cone import cone_kernel, fragment_points
+from hairjax.traverse.pool import run_plain, run_pool
+
+
+@functools.partial(
+    jax.jit,
+    static_argnames=("rate", "k", "at_nodes", "cutoff", "factor", "coverage", "coverage_rule",
+                     "q", "lanes", "refill_every", "plain", "nodes_per_step"),
+)
+def cone_trace_pass(tree, prims, cam, px, py, seed, *, rate, k, at_nodes, cutoff, factor,
+                    coverage, coverage_rule, q, lanes, refill_every, plain=False,
+                    nodes_per_step=4):
+    """Fragments of the rate x rate sub-pixel cones of pixels ``px, py`` [P].
+
+    ``seed`` is unused (cones are not jittered) and kept for the ray pass's call signature;
+    ``nodes_per_step``: see ``cone_kernel`` (a speed knob only).
+    Returns (S = P * rate^2, pixel-major) ``dirs`` [S, 3] (cone axes), ``frag_t`` /
+    ``frag_prim`` / ``frag_weight`` [S, K], ``at``, ``points`` [S, K, Q, 3], ``point_ok``
+    [S, K, Q], ``tests`` [S, 2], ``overflow`` [S], plus ``frag_coverage`` [S, K] (f, 0 empty).
+    """
+    del seed
+    origin, axes, tan_half = tile_cones(cam, px, py, rate)
+    axes = axes.reshape(-1, 3)
+    tan_half = tan_half.reshape(-1)
+    num = axes.shape[0]
+    origins = jnp.broadcast_to(origin[None, :], (num, 3))
+    kernel = cone_kernel(tree, prims, origins, axes, tan_half, k=k, at_nodes=at_nodes,
+                         cutoff=cutoff, factor=factor, coverage=coverage,
+                         coverage_rule=coverage_rule, q=q, nodes_per_step=nodes_per_step)
+    if plain:
+        res = run_plain(kernel, num, num)
+    else:
+        res, _ = run_pool(kernel, num, num, lanes=lanes, refill_every=refill_every)
+    ok = res["frag_prim"] >= 0
+    prim = jnp.maximum(res["frag_prim"], 0)
+    points, point_ok = fragment_points(prims, origins, axes, tan_half, res["frag_t"],
+                                       res["frag_prim"], coverage=coverage,
+                                       coverage_rule=coverage_rule, q=q)
+    tau = jax.vmap(jax.vmap(prims.tau))(prim)
+    f = jnp.where(ok, res["frag_f"], 0.0)
+    return {
+        "dirs": axes,
+        "frag_t": res["frag_t"],
+        "frag_prim": res["frag_prim"],
+        "frag_weight": f * (1.0 - tau),
+        "frag_coverage": f,
+        "at": res["at"],
+        "points": points,
+        "point_ok": point_ok,
+        "tests": res["tests"],
+        "overflow": res["overflow"],
+    }
+
+
+def cone_trace_fn(cfg, plain: bool = False):
+    """``cone_trace_pass`` with the config's constants bound: fn(tree, prims, cam, px, py, seed)."""
+    r = cfg.render
+    return functools.partial(
+        cone_trace_pass, rate=r.rate, k=r.fragments, at_nodes=r.at_nodes, cutoff=r.cutoff,
+        factor=r.cutoff_factor, coverage=r.coverage, coverage_rule=r.coverage_rule,
+        q=r.shading_points, lanes=r.lanes, refill_every=r.refill_every, plain=plain,
+    )
