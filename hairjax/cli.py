@@ -239,6 +239,47 @@ def _run_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _configure_experiment(p: argparse.ArgumentParser) -> None:
+    p.add_argument("configs", nargs="*", metavar="CONFIG",
+                   help="experiment configs (configs/experiments/table2.toml ...), run in order")
+    p.add_argument("--preset", default="cpu",
+                   help="the config's [presets.NAME]: ci, cpu (default) or paper")
+    p.add_argument("--out", help="results folder (default: experiments/results/PRESET)")
+    p.add_argument("--cache", metavar="DIR", help="render cache (default: "
+                   "$HAIRJAX_EXPERIMENT_CACHE or ~/.cache/hairjax/experiments)")
+    p.add_argument("--rerender", action="store_true",
+                   help="render everything again, replacing what the cache holds")
+    p.add_argument("--figures", action="store_true",
+                   help="afterwards, draw the figures from every TABLE.json in the results folder")
+    p.add_argument("--figures-only", action="store_true",
+                   help="render nothing: only draw the figures from the results folder")
+    p.add_argument("--figures-dir", metavar="DIR",
+                   help="where the figures go (default: RESULTS/figures)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def _run_experiment(args: argparse.Namespace) -> int:
+    from hairjax.errors import ConfigError
+    from hairjax.experiments.experiment import default_out_dir, run_experiment
+
+    if not args.configs and not args.figures_only:
+        raise ConfigError("experiment: give at least one CONFIG (or --figures-only)")
+    out = Path(args.out) if args.out else default_out_dir(args.preset)
+    for config in [] if args.figures_only else args.configs:
+        command = f"hairjax experiment {config} --preset {args.preset}"
+        res = run_experiment(config, args.preset, out, cache_dir=args.cache,
+                             rerender=args.rerender, progress=not args.quiet, command=command)
+        c = res["counts"]
+        print(f"{res['table']} ({args.preset}): {c['rendered']} rendered, {c['cached']} cached, "
+              f"{res['wall_seconds']:.0f} s -> {res['files']['md']}")
+    if args.figures or args.figures_only:
+        from hairjax.experiments.figures import make_figures
+
+        written = make_figures(out, args.figures_dir)
+        print(f"figures: {len(written)} files -> {Path(args.figures_dir or out / 'figures')}")
+    return 0
+
+
 COMMANDS: dict[str, Command] = {
     c.name: c
     for c in [
@@ -248,6 +289,8 @@ COMMANDS: dict[str, Command] = {
                 "pass times", _configure_bvh, _run_bvh),
         Command("render", "render a config: EXR, PNG and JSON (timings, counters, BVH stats)",
                 _configure_render, _run_render),
+        Command("experiment", "reproduce a paper table (2-6): renders, TABLE.json, TABLE.md, "
+                "figures", _configure_experiment, _run_experiment),
     ]
 }
 

@@ -1,0 +1,128 @@
+"""On-disk render cache: ``KEY.exr`` (RGB, alpha, per-pixel test counts), ``KEY.png``, ``KEY.json``.
+
+The key is a SHA-256 of everything a render's pixels and times depend on: the full resolved
+render config (scene, camera, image, render settings, lights, shading), the frame index, the
+content of the ``.hair`` file when there is one, a fingerprint of the renderer's source (every
+``hairjax/**/*.py`` but the experiment and CLI code, and for a ray render also but the cone-only
+modules, so a changed tracer never reuses an old image while a cone-tracer edit keeps the
+expensive references) and the jax backend and device kind (a GPU time never stands in for a CPU one). A re-run
+therefore reuses a reference (or any other render) exactly when it would have rendered the same
+thing; ``--rerender`` ignores what is stored and replaces it.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import os
+import platform
+from pathlib import Path
+
+import numpy as np
+
+from hairjax.render.output import write_outputs
+
+__all__ = ["RenderCache", "code_fingerprint", "default_cache_dir", "environment", "render_key"]
+
+_PACKAGE = Path(__file__).resolve().parents[1]
+_NOT_RENDERER = ("experiments", "cli.py")
+# Modules only the cone tracer runs: an edit to them leaves ray renders (the references) valid.
+CONE_ONLY = ("render/conetrace.py", "traverse/cone.py", "geometry/cone.py",
+             "geometry/coverage.py")
+
+
+@functools.lru_cache(maxsize=4)
+def code_fingerprint(method: str = "cone") -> str:
+    """Hash of the renderer source a ``method`` render runs: every hairjax/**/*.py but the
+    experiment and CLI code and, for "ray", the cone-only modules (``CONE_ONLY``)."""
+    h = hashlib.sha256()
+    for p in sorted(_PACKAGE.rglob("*.py")):
+        rel = p.relative_to(_PACKAGE).as_posix()
+        if rel.split("/")[0] in _NOT_RENDERER or (method == "ray" and rel in CONE_ONLY):
+            continue
+        h.update(rel.encode() + b"\0" + p.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
+@functools.lru_cache(maxsize=32)
+def _file_digest(path: str, size: int, mtime: float) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()[:16]
+
+
+def file_digest(path) -> str:
+    st = os.stat(path)
+    return _file_digest(str(path), st.st_size, st.st_mtime)
+
+
+@functools.lru_cache(maxsize=1)
+def environment() -> dict:
+    import jax
+
+    dev = jax.devices()[0]
+    return {"backend": jax.default_backend(), "device": getattr(dev, "device_kind", str(dev)),
+            "jax": jax.__version__, "cpus": os.cpu_count(), "machine": platform.machine(),
+            "python": platform.python_version()}
+
+
+def render_key(cfg, frame: int) -> str:
+    """The cache key of rendering ``cfg`` (a resolved Config) as repeat number ``frame``."""
+    d = cfg.to_dict()
+    d.pop("name", None)
+    d.pop("output", None)
+    if cfg.scene.file is not None:
+        d["scene"]["file_sha256"] = file_digest(cfg.scene.path())
+    env = environment()
+    payload = {"config": d, "frame": frame, "code": code_fingerprint(cfg.render.method),
+               "backend": env["backend"], "device": env["device"]}
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:24]
+
+
+def default_cache_dir() -> Path:
+    env = os.environ.get("HAIRJAX_EXPERIMENT_CACHE")
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "hairjax" / "experiments"
+
+
+class RenderCache:
+    """Renders by key in ``root``; ``read=False`` stores but never returns a stored render."""
+
+    def __init__(self, root, read: bool = True):
+        self.root = Path(root)
+        self.read = read
+
+    def paths(self, key: str) -> dict:
+        return {ext: self.root / f"{key}.{ext}" for ext in ("exr", "png", "json")}
+
+    def get(self, key: str) -> dict | None:
+        """``{"meta": dict, "image", "alpha", "tests"}`` or None when absent or unreadable."""
+        p = self.paths(key)
+        if not self.read or not (p["exr"].exists() and p["json"].exists()):
+            return None
+        try:
+            meta = json.loads(p["json"].read_text())
+            arrays = read_channels(p["exr"])
+        except (OSError, ValueError, KeyError):
+            return None
+        return {"meta": meta, **arrays}
+
+    def put(self, key: str, result: dict, meta: dict) -> Path:
+        extra = {"A": result["alpha"],
+                 "node_tests": result["tests"][..., 0].astype(np.float32),
+                 "prim_tests": result["tests"][..., 1].astype(np.float32)}
+        paths = write_outputs(self.root, key, result["image"], meta, extra)
+        return Path(paths["exr"])
+
+
+def read_channels(path) -> dict:
+    """image [H, W, 3], alpha [H, W], tests [H, W, 2] int64 of a cached EXR."""
+    import OpenEXR
+
+    ch = OpenEXR.File(str(path), separate_channels=True).channels()
+    image = np.stack([ch[c].pixels for c in "RGB"], axis=-1).astype(np.float32)
+    tests = np.stack([ch["node_tests"].pixels, ch["prim_tests"].pixels], axis=-1)
+    return {"image": image, "alpha": np.asarray(ch["A"].pixels, np.float32),
+            "tests": np.rint(tests).astype(np.int64)}

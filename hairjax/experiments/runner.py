@@ -1,0 +1,273 @@
+"""Renders for an experiment: each scene's config, prepared once per (scene, BVH variant), and
+every render cached (``cache``) and recorded.
+
+``Runner.render`` is the one way a table asks for pixels; it renders only on a cache miss, and
+builds (``driver.prepare``) a scene's BVH variant only when a render of it is missing, so an
+AABB-only table never builds a hybrid BVH and a fully cached re-run builds nothing. Calls go
+through the ``driver`` module (``driver.prepare``, ``driver.render``) so tests can count them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import statistics
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from hairjax.config import config_from_dict, load_hair
+from hairjax.errors import ConfigError
+from hairjax.experiments.cache import RenderCache, environment, render_key
+from hairjax.experiments.spec import PAPER_ROWS, SCENE_DIR, Spec
+from hairjax.render import driver
+
+__all__ = ["Render", "Runner", "rms_percent"]
+
+
+def rms_percent(a, b) -> float:
+    """RMS difference in percent of [0, 1]: over pixels and channels, both clipped to [0, 1]."""
+    a = np.clip(np.asarray(a, np.float64), 0.0, 1.0)
+    b = np.clip(np.asarray(b, np.float64), 0.0, 1.0)
+    return float(np.sqrt(np.mean((a - b) ** 2)) * 100.0)
+
+
+@dataclasses.dataclass
+class Render:
+    """One render: what was asked, what it cost, where its pixels are (and, while its scene is
+    being worked on, the pixels themselves)."""
+
+    key: str
+    scene: str
+    bvh: str
+    method: str
+    rate: int
+    coverage: str | None
+    seed: int
+    frame: int
+    timings: dict
+    counters: dict
+    status: dict
+    bvh_stats: dict
+    strands: int
+    cached: bool
+    exr: str
+    image: np.ndarray | None = None
+    alpha: np.ndarray | None = None
+    tests: np.ndarray | None = None
+
+    @property
+    def spp(self) -> int:
+        return self.rate * self.rate
+
+    @property
+    def seconds(self) -> float:
+        return float(self.timings["total"])
+
+    def record(self) -> dict:
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+             if f.name not in ("image", "alpha", "tests")}
+        d["prim_tests_per_sample"] = self.counters["prim_tests_per_pixel"] / self.spp
+        d["node_tests_per_sample"] = self.counters["node_tests_per_pixel"] / self.spp
+        return d
+
+
+class Runner:
+    def __init__(self, spec: Spec, cache: RenderCache, *, progress=False, log=None):
+        self.spec = spec
+        self.cache = cache
+        self.progress = progress
+        self.log = log or (lambda msg: None)
+        self._prepared: dict = {}
+        self._renders: dict[str, Render] = {}
+        self._bases: dict[str, tuple[dict, dict]] = {}
+        self.counts = {"rendered": 0, "cached": 0, "prepared": 0}
+        self.render_seconds = 0.0  # wall time of the renders made (compile included)
+
+    def scenes(self):
+        """The spec's scenes, with a progress bar when asked for."""
+        if not self.progress:
+            yield from self.spec.scenes
+            return
+        from tqdm import tqdm
+
+        bar = tqdm(self.spec.scenes, desc=self.spec.table, unit="scene")
+        self.log = lambda msg: bar.set_postfix_str(msg[:60])
+        yield from bar
+        bar.close()
+
+    # -- configs ---------------------------------------------------------------------------
+
+    def scene_info(self, scene: str) -> dict:
+        return self._base(scene)[1]
+
+    def _base(self, scene: str) -> tuple[dict, dict]:
+        """(raw render config without method/rate, description of the scaled scene)."""
+        if scene in self._bases:
+            return self._bases[scene]
+        s = self.spec
+        source, note = scene, None
+        path = SCENE_DIR / f"{scene}.toml"
+        raw = _read_toml(path) if path.exists() else {"scene": {"procedural": scene}}
+        if "file" in raw.get("scene", {}):
+            try:
+                probe = config_from_dict(raw, source=str(path), base_dir=path.parent)
+                exists = probe.scene.path().exists()
+            except ConfigError:
+                exists = False
+            if not exists and (SCENE_DIR / "straight.toml").exists():
+                note = f"{raw['scene']['file']} not found: procedural straight instead"
+                source, path = "straight", SCENE_DIR / "straight.toml"
+                raw = _read_toml(path)
+        raw.setdefault("scene", {})["scale"] = s.scale_of(scene)
+        raw["name"] = scene
+        raw["image"] = {**raw.get("image", {}), "width": s.width, "height": s.height}
+        raw.pop("output", None)
+        cfg = config_from_dict({**raw, "render": {**raw.get("render", {}), "method": "ray",
+                                                  "rate": 1}}, s.overrides, str(path),
+                               path.parent)
+        raw["camera"], window = self._window(cfg)
+        raw["scene"] = {k: v for k, v in cfg.to_dict()["scene"].items() if v is not None}
+        info = {"scene": scene, "source": source, "paper_row": PAPER_ROWS.get(scene),
+                "file": cfg.scene.file and str(cfg.scene.path()),
+                "procedural": cfg.scene.procedural, "scale": cfg.scene.scale,
+                "note": note, "window": window}
+        self._bases[scene] = (raw, info)
+        return raw, info
+
+    def _window(self, cfg) -> tuple[dict, dict]:
+        """The camera table for the spec's window of the full frame, and its description."""
+        s = self.spec
+        cam = {k: v for k, v in cfg.to_dict()["camera"].items() if v is not None}
+        frame = s.frame or s.height
+        if frame == s.height:
+            return cam, {"frame": [s.width, s.height], "window": [s.width, s.height],
+                         "footprint_vs_paper": 1024 / s.height}
+        from hairjax.camera import auto_frame
+        from hairjax.hair import segments_of
+
+        c = cfg.camera
+        frame_w = round(frame * s.width / s.height)
+        if c.auto:
+            lo, hi = segments_of(load_hair(cfg.scene), cfg.scene.radius_factor).bounds()
+            lo, hi = np.asarray(lo).min(0), np.asarray(hi).max(0)
+            target = None if c.target is None else np.asarray(c.target)
+            pos, tgt, up = auto_frame(lo, hi, c.fov, s.width / s.height, c.view, c.up, target)
+        else:
+            pos, tgt, up = c.position, c.target, c.up
+            if tgt is None:
+                raise ConfigError(f"{cfg.name}: a window needs camera.target or camera.auto")
+        fov = 2.0 * math.degrees(math.atan(math.tan(math.radians(c.fov) / 2) * s.height / frame))
+        cam = {"auto": False, "position": [float(x) for x in pos],
+               "target": [float(x) for x in tgt], "up": [float(x) for x in up], "fov": fov}
+        return cam, {"frame": [frame_w, frame], "window": [s.width, s.height],
+                     "footprint_vs_paper": 1024 / frame, "fov": fov, "frame_fov": c.fov}
+
+    def config(self, scene: str, bvh: str, method: str, rate: int, coverage=None, seed=0):
+        raw, _ = self._base(scene)
+        render = {**raw.get("render", {}), "method": method, "rate": rate, "bvh": bvh,
+                  "seed": seed}
+        if coverage is not None:
+            render["coverage"] = coverage
+        return config_from_dict({**raw, "render": render}, self.spec.overrides,
+                                f"experiment scene {scene}")
+
+    # -- renders ---------------------------------------------------------------------------
+
+    def prepared(self, scene: str, bvh: str):
+        if (scene, bvh) not in self._prepared:
+            self.log(f"{scene}: building the {bvh} BVH")
+            self._prepared[(scene, bvh)] = driver.prepare(self.config(scene, bvh, "ray", 1))
+            self.counts["prepared"] += 1
+        return self._prepared[(scene, bvh)]
+
+    def render(self, scene, bvh, method, rate, coverage=None, frame=0) -> Render:
+        """Repeat ``frame`` of a render: rays use seed ``spec.seed + frame``; cones are not
+        jittered, so their repeats differ only in time."""
+        seed = self.spec.seed + frame if method == "ray" else self.spec.seed
+        coverage = coverage or (self.spec.coverage[0] if method == "cone" else None)
+        cfg = self.config(scene, bvh, method, rate, coverage, seed)
+        key = render_key(cfg, frame)
+        if key in self._renders and self._renders[key].image is not None:
+            return self._renders[key]
+        hit = self.cache.get(key)
+        what = f"{scene} {bvh} {method} {rate}x{rate}" + (f" {coverage}" if coverage else "") + (
+            f" #{frame}" if frame else "")
+        if hit is not None:
+            meta = hit["meta"]
+            self.counts["cached"] += 1
+            r = self._record(key, cfg, meta, True, self.cache.paths(key)["exr"], hit)
+        else:
+            self.log(f"{what}: rendering")
+            t0 = time.perf_counter()
+            result = driver.render(cfg, self.prepared(scene, bvh), progress=self.progress)
+            self.render_seconds += time.perf_counter() - t0
+            self.counts["rendered"] += 1
+            meta = {k: v for k, v in result.items() if k not in ("image", "alpha", "tests")}
+            meta.update(config=cfg.to_dict(), frame=frame, environment=environment(),
+                        created=time.strftime("%Y-%m-%dT%H:%M:%S"))
+            exr = self.cache.put(key, result, meta)
+            r = self._record(key, cfg, meta, False, exr, result)
+        self.log(f"{what}: {r.seconds:.2f} s" + (" (cached)" if r.cached else ""))
+        info = self.scene_info(scene)
+        info["strands"], info["segments"] = r.strands, int(r.bvh_stats["leaves"])
+        self._renders[key] = r
+        return r
+
+    def _record(self, key, cfg, meta, cached, exr, arrays) -> Render:
+        rr = cfg.render
+        return Render(key=key, scene=cfg.name, bvh=rr.bvh, method=rr.method, rate=rr.rate,
+                      coverage=rr.coverage if rr.method == "cone" else None, seed=rr.seed,
+                      frame=int(meta.get("frame", 0)), timings=meta["timings"],
+                      counters=meta["counters"], status=meta["status"], bvh_stats=meta["bvh"],
+                      strands=int(meta["strands"]), cached=cached, exr=str(exr),
+                      image=np.asarray(arrays["image"]), alpha=np.asarray(arrays["alpha"]),
+                      tests=np.asarray(arrays["tests"]))
+
+    def frames(self, scene, bvh, method, rate, count, coverage=None) -> list[Render]:
+        return [self.render(scene, bvh, method, rate, coverage, i) for i in range(count)]
+
+    def references(self, scene: str, bvh: str) -> list[Render]:
+        return self.frames(scene, bvh, "ray", self.spec.reference_rate, self.spec.repeats)
+
+    def release(self, scene: str) -> None:
+        """Free a finished scene's device buffers, pixels and compiled passes (its records
+        stay). The passes matter: no other scene has its shapes, and every executable XLA:CPU
+        keeps holds memory maps; a six-scene sweep that kept them all ran out of them (LLVM
+        "Cannot allocate memory", vm.max_map_count)."""
+        for k in [k for k in self._prepared if k[0] == scene]:
+            del self._prepared[k]
+        for r in self._renders.values():
+            if r.scene == scene:
+                r.image = r.alpha = r.tests = None
+        compiled = getattr(driver, "_COMPILED", None)
+        if isinstance(compiled, dict):
+            compiled.clear()
+        import gc
+
+        import jax
+
+        jax.clear_caches()
+        gc.collect()
+
+    def records(self) -> list[dict]:
+        return [r.record() for r in self._renders.values()]
+
+
+def _read_toml(path: Path) -> dict:
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except (OSError, tomllib.TOMLDecodeError) as e:
+        raise ConfigError(f"{path}: cannot read: {e}") from None
+
+
+def mean_time(renders: list[Render]) -> float:
+    return statistics.fmean(r.seconds for r in renders)
+
+
+def time_variation(renders: list[Render]) -> float:
+    """Standard deviation (n - 1) of the render times; 0 for a single render."""
+    return statistics.stdev(r.seconds for r in renders) if len(renders) > 1 else 0.0

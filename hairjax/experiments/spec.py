@@ -1,0 +1,230 @@
+"""Experiment configs: one TOML per paper table, validated into a frozen ``Spec``.
+
+A config names the table, the scenes, the rates, the BVH variants, the coverage modes, the
+repeat counts and the image size, and holds ``[presets.NAME]`` tables (``ci``, ``cpu``,
+``paper``) whose keys replace the top-level ones. Every key is checked the way render configs
+are (``hairjax.config``): a fault is one ``ConfigError`` line naming the file and the dotted key,
+``configs/experiments/table2.toml: presets.ci.rates = [0]: must be ...``.
+
+Window: ``frame`` is the height in pixels of the full frame (the paper's 1024) and
+``width`` x ``height`` the centred window of it that is rendered, so a small render keeps the
+paper's pixel footprint (a hair about a pixel wide) rather than shrinking the hair below a
+pixel, which would change what the cone's coverage estimate sees.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hairjax.config import _Bad, _Check, _Ctx, _fmt, _int, _num, procedural_names
+from hairjax.errors import ConfigError
+
+__all__ = ["PRESETS", "SCENE_DIR", "TABLES", "Spec", "load_spec", "scene_names", "spec_from_dict"]
+
+TABLES = ("table2", "table3", "table4", "table5", "table6")
+PRESETS = ("ci", "cpu", "paper")
+SCENE_DIR = Path(__file__).resolve().parents[2] / "configs" / "scenes"
+# The paper's rows (Table 1 order) and the scene names that stand for each.
+PAPER_ROWS = {"curly": "Curly", "dark_straight": "Dark Straight", "natural": "Natural",
+              "straight": "Straight", "straight_real": "Straight", "wavy": "Wavy",
+              "wavy_thin": "Wavy Thin"}
+
+
+def scene_names() -> tuple[str, ...]:
+    """Names an experiment may list: configs/scenes/*.toml stems and the procedural scenes."""
+    names = set(procedural_names())
+    if SCENE_DIR.is_dir():
+        names |= {p.stem for p in SCENE_DIR.glob("*.toml")}
+    return tuple(sorted(names))
+
+
+def _list_of(item: _Check, doc: str, unique=True, nonempty=True) -> _Check:
+    def ok(v):
+        if not isinstance(v, list) or (nonempty and not v):
+            return False
+        if not all(item.ok(x) for x in v):
+            return False
+        return not unique or len({repr(x) for x in v}) == len(v)
+
+    doc = ("a non-empty " if nonempty else "an ") + f"array of {doc}" + (
+        ", no repeats" if unique else "")
+    return _Check(doc, ok, lambda v: tuple(item.conv(x) for x in v))
+
+
+def _member(options) -> _Check:
+    return _Check("one of " + ", ".join(_fmt(o) for o in options),
+                  lambda v: isinstance(v, str) and v in options)
+
+
+def _scene_check() -> _Check:
+    return _Check("a scene name (" + ", ".join(scene_names()) + ")",
+                  lambda v: isinstance(v, str) and v in scene_names())
+
+
+_scales = _Check("a table of scene name = fraction in (0, 1]",
+                 lambda v: isinstance(v, dict) and all(
+                     isinstance(k, str) and _num(0.0, 1.0, lo_open=True).ok(x)
+                     for k, x in v.items()),
+                 lambda v: tuple(sorted((k, float(x)) for k, x in v.items())))
+_sets = _Check("an array of \"key.sub=value\" strings", lambda v: isinstance(v, list) and all(
+    isinstance(x, str) and "=" in x for x in v), tuple)
+_title = _Check("a string", lambda v: isinstance(v, str))
+
+
+def _f(default, check, doc):
+    return field(default=default, metadata={"check": check, "doc": doc})
+
+
+@dataclass(frozen=True)
+class Spec:
+    """One experiment after its preset is applied (see the module docstring)."""
+
+    table: str = _f(None, _member(TABLES), "which paper table: table2 .. table6")
+    title: str = _f("", _title, "heading of the markdown (default: the paper table's caption)")
+    scenes: tuple[str, ...] = _f(("curly", "dark_straight", "natural", "straight_real", "wavy",
+                                  "wavy_thin"), _list_of(_scene_check(), "scene names"),
+                                 "configs/scenes/NAME.toml or procedural names; straight_real "
+                                 "falls back to procedural straight when straight.hair is absent")
+    scale: float = _f(1.0, _num(0.0, 1.0, lo_open=True), "fraction of each scene's strands")
+    scales: tuple = _f((), _scales, "per-scene strand fractions, replacing `scale`")
+    width: int = _f(1024, _int(1, 16384), "rendered pixels across")
+    height: int = _f(1024, _int(1, 16384), "rendered pixels down")
+    frame: int = _f(0, _int(0, 16384), "height of the full frame whose centred window is "
+                    "rendered (pixel footprint as at this size); 0: the image is the whole frame")
+    rates: tuple[int, ...] = _f((1, 2, 3, 4), _list_of(_int(1, 8), "integers in 1..8"),
+                                "cone rates N (NxN): table2/3 columns, table4 search, table5/6 "
+                                "the compared rate")
+    sweep: tuple[int, ...] = _f((), _list_of(_int(1, 8), "integers in 1..8", nonempty=False),
+                                "table2/3: cone rates searched, lowest first, for the lowest one "
+                                "equivalent to the reference (default 1..max(rates))")
+    ray_rates: tuple[int, ...] = _f((), _list_of(_int(1, 32), "integers in 1..32",
+                                                 nonempty=False),
+                                    "stochastic rates besides the reference: table2/3 error-vs-"
+                                    "time points, table5/6 the compared ray rate (first)")
+    methods: tuple[str, ...] = _f(("ray", "cone"), _list_of(_member(("ray", "cone")),
+                                                          "\"ray\" / \"cone\""),
+                                  "table5/6: the tracers compared")
+    bvh: tuple[str, ...] = _f(("aabb",), _list_of(_member(("aabb", "hybrid")),
+                                                "\"aabb\" / \"hybrid\""),
+                              "BVH variants: one for table2/3/4, both for table5/6")
+    coverage: tuple[str, ...] = _f(("rays5",), _list_of(_member(("rays5", "analytic")),
+                                                      "\"rays5\" / \"analytic\""),
+                                   "cone coverage modes: the first makes the table, the others "
+                                   "add error-vs-time points")
+    reference_rate: int = _f(16, _int(1, 32), "stochastic reference rate N (NxN; paper 16)")
+    repeats: int = _f(10, _int(1, 1000), "reference frames (seeds seed..seed+repeats-1): time "
+                      "averaged, variation = standard deviation, seed-to-seed RMS")
+    timing_repeats: int = _f(1, _int(1, 1000), "renders averaged per cone time")
+    transfer_repeats: int = _f(7, _int(1, 1000), "table5: host-to-device copies timed (median)")
+    seed: int = _f(0, _int(0, 2**31 - 1), "first stochastic seed")
+    equivalence: str = _f("seed", _member(("seed", "threshold")),
+                          "seed: cone RMS <= the reference's mean seed-to-seed RMS (needs repeats "
+                          ">= 2, else the threshold); threshold: cone RMS <= equivalence_threshold")
+    equivalence_threshold: float = _f(1.5, _num(0.0, lo_open=True), "percent RMS")
+    overrides: tuple[str, ...] = _f((), _sets, "render-config overrides for every render, as "
+                                    "--set takes them")
+
+    def scale_of(self, scene: str) -> float:
+        return dict(self.scales).get(scene, self.scale)
+
+    @property
+    def sweep_rates(self) -> tuple[int, ...]:
+        return tuple(sorted(self.sweep or range(1, max(self.rates) + 1)))
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["scales"] = dict(self.scales)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+
+_FIELDS = {f.name: f for f in dataclasses.fields(Spec)}
+_TOP_ONLY = ("table", "presets")
+
+
+def _checked(raw: dict, prefix: str, ctx: _Ctx) -> dict:
+    out = {}
+    for k, v in raw.items():
+        if k not in _FIELDS or (prefix and k in _TOP_ONLY):
+            valid = [n for n in _FIELDS if not (prefix and n in _TOP_ONLY)]
+            raise ctx.unknown(prefix + str(k), str(k), valid + ([] if prefix else ["presets"]))
+        try:
+            out[k] = _FIELDS[k].metadata["check"](v)
+        except _Bad as e:
+            raise ctx.error(prefix + k, str(e), v) from None
+    return out
+
+
+def _consistent(spec: Spec, ctx: _Ctx, where: str) -> None:
+    def bad(key, why):
+        raise ctx.error(where + key, why, getattr(spec, key) if not isinstance(
+            getattr(spec, key), tuple) else list(getattr(spec, key)))
+
+    for name, _ in spec.scales:
+        if name not in spec.scenes:
+            raise ctx.error(f"{where}scales.{name}", "not one of the experiment's scenes")
+    pair = spec.table in ("table5", "table6")
+    if pair and sorted(spec.bvh) != ["aabb", "hybrid"]:
+        bad("bvh", f'{spec.table} compares both: must be ["aabb", "hybrid"]')
+    if not pair and len(spec.bvh) != 1:
+        bad("bvh", f"{spec.table} uses one variant: must hold one of \"aabb\", \"hybrid\"")
+    if pair and "ray" in spec.methods and not spec.ray_rates:
+        bad("ray_rates", f"{spec.table} with methods \"ray\" needs the compared ray rate")
+    if spec.frame and spec.frame < spec.height:
+        bad("frame", f"must be 0 or >= height ({spec.height})")
+
+
+def spec_from_dict(raw: Any, preset: str | None = None, source: str = "<dict>") -> Spec:
+    """Validate a parsed experiment config and apply ``preset`` (None: the top level alone)."""
+    ctx = _Ctx(source)
+    if not isinstance(raw, dict):
+        raise ctx.error("config", "must be a table")
+    if "table" not in raw:
+        raise ctx.error("table", "required: one of " + ", ".join(TABLES))
+    presets = raw.get("presets", {})
+    if not isinstance(presets, dict) or not all(isinstance(v, dict) for v in presets.values()):
+        raise ctx.error("presets", "must be a table of [presets.NAME] tables")
+    for name in presets:
+        if name not in PRESETS:
+            raise ctx.unknown(f"presets.{name}", name, PRESETS)
+    top = _checked({k: v for k, v in raw.items() if k != "presets"}, "", ctx)
+    checked = {name: _checked(p, f"presets.{name}.", ctx) for name, p in presets.items()}
+    base = Spec(**top)
+    _consistent(base, ctx, "")
+    for name, over in checked.items():  # every preset is checked, not only the one asked for
+        _consistent(dataclasses.replace(base, **over), ctx, f"presets.{name}.")
+    if preset is None:
+        return base
+    if preset not in presets:
+        have = ", ".join(presets) or "none"
+        raise ConfigError(f"{source}: --preset {preset}: no [presets.{preset}] (has {have})")
+    return dataclasses.replace(base, **checked[preset])
+
+
+def load_spec(path, preset: str | None = None) -> Spec:
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            raw = tomllib.load(fh)
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read: {e.strerror or e}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path}: invalid TOML: {str(e).splitlines()[0]}") from None
+    return spec_from_dict(raw, preset, str(path))
+
+
+def reference_markdown() -> str:
+    """The experiment-config key table (for the README)."""
+    lines = ["| key | default | allowed | meaning |", "|---|---|---|---|"]
+    for f in dataclasses.fields(Spec):
+        default = "required" if f.default is None else f"`{_fmt(f.default)}`"
+        if isinstance(f.default, tuple):
+            default = "`{}`" if f.name == "scales" else f"`{_fmt(list(f.default))}`"
+        lines.append(f"| `{f.name}` | {default} | {f.metadata['check'].doc} | "
+                     f"{f.metadata['doc']} |")
+    lines.append("| `[presets.NAME]` | — | ci, cpu, paper | tables of the keys above (all but "
+                 "`table`) that replace the top-level values under `--preset NAME` |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,272 @@
+"""Experiments: the ci preset of every table runs and writes its JSON and markdown; renders are
+shared and cached; figures are drawn; experiment configs fail in one line."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hairjax import cli
+from hairjax.errors import ConfigError
+from hairjax.experiments import paper_numbers as paper
+from hairjax.experiments import tables
+from hairjax.experiments.runner import rms_percent
+from hairjax.experiments.spec import spec_from_dict
+from hairjax.render import driver
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "experiments"
+TABLES = ("table2", "table3", "table4", "table5", "table6")
+
+
+class Counter:
+    """Wraps driver.prepare / driver.render and counts the calls."""
+
+    def __init__(self, mp):
+        self.calls = {"prepare": 0, "render": 0}
+        for name in self.calls:
+            real = getattr(driver, name)
+
+            def wrapped(*a, _real=real, _name=name, **k):
+                self.calls[_name] += 1
+                return _real(*a, **k)
+
+            mp.setattr(driver, name, wrapped)
+
+
+@pytest.fixture(scope="module")
+def ci(tmp_path_factory):
+    """All five tables at --preset ci, in table order, one results folder and one cache."""
+    root = tmp_path_factory.mktemp("experiments")
+    out, cache = root / "results", root / "cache"
+    argv = ["experiment", *[str(CONFIGS / f"{t}.toml") for t in TABLES], "--preset", "ci",
+            "--out", str(out), "--cache", str(cache), "--quiet", "--figures",
+            "--figures-dir", str(root / "figures")]
+    with pytest.MonkeyPatch.context() as mp:
+        counter = Counter(mp)
+        assert cli.main(argv) == 0
+    res = {t: json.loads((out / f"{t}.json").read_text()) for t in TABLES}
+    md = {t: (out / f"{t}.md").read_text() for t in TABLES}
+    return {"root": root, "out": out, "cache": cache, "res": res, "md": md,
+            "calls": counter.calls}
+
+
+def _md_rows(text: str, first: str) -> list[list[str]]:
+    """The rows of the markdown table whose header starts with ``| first |``."""
+    lines = text.splitlines()
+    start = next(i for i, ln in enumerate(lines) if ln.startswith(f"| {first} |"))
+    rows = []
+    for ln in lines[start:]:
+        if not ln.startswith("|"):
+            break
+        rows.append([c.strip() for c in ln.strip("|").split("|")])
+    return [rows[0]] + rows[2:]
+
+
+def test_every_table_states_its_preset_and_scaling(ci):
+    for t in TABLES:
+        res, md = ci["res"][t], ci["md"][t]
+        assert res["table"] == t and res["preset"] == "ci"
+        assert res["scaled"]["image"] == [64, 64] and res["scaled"]["frame"] == 512
+        assert res["scaled"]["scales"] == {"straight": 0.02}
+        assert res["scenes"][0]["strands"] == 200 and res["scenes"][0]["paper_strands"] == 10_000
+        assert "Preset **`ci`**" in md and "64x64 centred window of a 512x512 frame" in md
+        assert "| straight | straight | 200 (10,000) |" in md
+
+
+def test_table2_and_3_layout_and_values(ci):
+    r2 = ci["res"]["table2"]
+    (row,) = r2["rows"]
+    ref = row["reference"]
+    assert ref["frames"] == 2 and len(ref["seed_rms"]) == 1 and ref["mean_seconds"] > 0
+    cones = {c["rate"]: c for c in row["cones"]}
+    assert sorted(cones) == [1, 2]
+    for c in cones.values():
+        assert c["seconds"] > 0 and 0 < c["rms"] < 100
+        assert c["equivalent"] == (c["rms"] <= ref["bound"])
+    eq = row["equivalent_rate"]
+    assert eq == next((r for r in (1, 2) if cones[r]["equivalent"]), None)
+    head, ours, theirs = _md_rows(ci["md"]["table2"], "Scene")
+    assert head[:6] == ["Scene", "", "1x1 time", "1x1 RMS", "2x2 time", "2x2 RMS"]
+    assert head[6:] == ["Ref. avg time", "Ref. variation", "Seed-to-seed RMS", "Equiv. rate",
+                        "Speedup"]
+    assert ours[:2] == ["straight", "ours"] and theirs[:2] == ["Straight", "paper"]
+    assert theirs[3] == "6.45%" and theirs[5] == "2.93%" and theirs[6] == "311 s"
+    assert ours[3].endswith(f"{cones[1]['rms']:.2f}%")
+    assert ("* " in ours[3] or "* " in ours[5]) == (eq is not None)
+    head3 = _md_rows(ci["md"]["table3"], "Scene")[0]
+    assert head3[2:4] == ["2x2 time", "2x2 RMS"]
+    assert ci["res"]["table3"]["spec_sweep"] == [1, 2]
+
+
+def test_table4_shares_add_up(ci):
+    (row,) = ci["res"]["table4"]["rows"]
+    assert sum(row["ray_percent"].values()) == pytest.approx(100.0)
+    assert sum(row["cone_percent"].values()) == pytest.approx(100.0)
+    assert row["cone_rate"] in (1, 2)
+    head, _, theirs = _md_rows(ci["md"]["table4"], "Scene")
+    assert head[2:5] == ["Ray Shading", "Ray Light transmittance", "Ray Tracing"]
+    assert theirs[2:5] == ["35.00%", "46.70%", "18.30%"]
+
+
+def test_table5_bvh_memory_transfer_and_speedup(ci):
+    (row,) = ci["res"]["table5"]["rows"]
+    assert row["hybrid"]["bytes"] > row["aabb"]["bytes"] > 0
+    assert row["aabb"]["transfer_seconds"] > 0 and row["hybrid"]["obb_leaves"] > 0
+    for m in ("ray", "cone"):
+        assert row[m]["speedup"] == pytest.approx(row[m]["aabb_seconds"] / row[m]["hybrid_seconds"])
+    assert row["ray"]["rate"] == 4 and row["ray"]["frames"] == 2 and row["cone"]["rate"] == 1
+    head = _md_rows(ci["md"]["table5"], "Scene")[0]
+    assert head[2:7] == ["AABB size", "AABB transfer", "Hybrid size", "Hybrid transfer", "Memory"]
+
+
+def test_table6_reduction_matches_the_per_pixel_counts(ci):
+    (row,) = ci["res"]["table6"]["rows"]
+    recs = {r["key"]: r for r in ci["res"]["table6"]["renders"]}
+    for m in ("ray", "cone"):
+        p = row[m]["prim"]
+        a, h = (recs[row[m]["keys"][v]] for v in ("aabb", "hybrid"))
+        assert p["aabb_per_sample"] == pytest.approx(a["prim_tests_per_sample"])
+        assert p["reduction_percent"] == pytest.approx(
+            100 * (1 - h["prim_tests_per_sample"] / a["prim_tests_per_sample"]))
+    ours = _md_rows(ci["md"]["table6"], "Scene")[1]
+    assert ours[2] == f"{row['ray']['prim']['reduction_percent']:.0f}%"
+
+
+def test_renders_only_what_each_table_needs(ci):
+    counts = {t: ci["res"][t]["counts"] for t in TABLES}
+    # table2: two reference frames and the two cone rates, an AABB BVH only
+    assert counts["table2"] == {"rendered": 4, "cached": 0, "prepared": 1}
+    assert {r["bvh"] for r in ci["res"]["table2"]["renders"]} == {"aabb"}
+    # table3 and 4 search the same renders; table6 uses table5's
+    for t in ("table3", "table4", "table6"):
+        assert counts[t]["rendered"] == 0 and counts[t]["prepared"] == 0
+    # table5: the hybrid ray frames and the hybrid cone; both BVHs built for their sizes
+    assert counts["table5"] == {"rendered": 3, "cached": 3, "prepared": 2}
+    assert ci["calls"] == {"prepare": 3, "render": 7}
+
+
+def test_rerun_takes_every_render_from_the_cache(ci, monkeypatch, tmp_path, capsys):
+    counter = Counter(monkeypatch)
+    code = cli.main(["experiment", str(CONFIGS / "table2.toml"), "--preset", "ci", "--out",
+                     str(tmp_path), "--cache", str(ci["cache"]), "--quiet"])
+    assert code == 0 and counter.calls == {"prepare": 0, "render": 0}
+    again = json.loads((tmp_path / "table2.json").read_text())
+    assert again["counts"] == {"rendered": 0, "cached": 4, "prepared": 0}
+    assert again["rows"][0]["cones"] == ci["res"]["table2"]["rows"][0]["cones"]
+    assert "0 rendered, 4 cached" in capsys.readouterr().out
+
+
+def test_figures_are_written(ci):
+    names = {p.name for p in (ci["root"] / "figures").iterdir()}
+    for stem in ("fig6_rms_vs_rate", "fig7_speedup_vs_spp", "fig8_speedup_at_equivalence",
+                 "error_vs_time", "fig10_tests", "detail_straight"):
+        assert {f"{stem}.png", f"{stem}.pdf"} <= names, stem
+    assert "fig9_tests.png" not in names  # no Figure-9 scene in the ci preset
+
+
+def _one_line_error(capsys, argv, *needles):
+    code = cli.main(argv)
+    out, err = capsys.readouterr()
+    assert code == 2 and out == "" and err.count("\n") == 1, err
+    assert err.startswith("hairjax: error: ") and "Traceback" not in err
+    for n in needles:
+        assert n in err, err
+    return err
+
+
+@pytest.mark.parametrize("text, needles", [
+    ('table = "table2"\nrate = [1]\n', ["rate: unknown key", "did you mean rates?"]),
+    ('table = "table2"\n[presets.ci]\nscenes = ["nope"]\n', ['presets.ci.scenes = ["nope"]']),
+    ('table = "table2"\n[presets.ci]\nrates = [0]\n', ["presets.ci.rates = [0]", "1..8"]),
+    ('table = "table2"\n[presets.ci]\ntable = "table3"\n', ["presets.ci.table: unknown key"]),
+    ('table = "table5"\nbvh = ["aabb"]\n[presets.ci]\n', ['bvh = ["aabb"]', "compares both"]),
+    ('table = "table9"\n[presets.ci]\n', ['table = "table9"']),
+    ('scenes = ["curly"]\n', ["table: required"]),
+    ('table = "table2"\n[presets.gpu]\n', ["presets.gpu: unknown key"]),
+    ('table = "table2"\n[presets.cpu]\n', ["--preset ci: no [presets.ci] (has cpu)"]),
+])
+def test_config_errors_are_one_line(capsys, tmp_path, text, needles):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    _one_line_error(capsys, ["experiment", str(path), "--preset", "ci", "--out",
+                             str(tmp_path / "out"), "--cache", str(tmp_path / "c"), "--quiet"],
+                    str(path), *needles)
+    assert not (tmp_path / "out").exists() and not (tmp_path / "c").exists()
+
+
+def test_no_config_is_an_error(capsys):
+    _one_line_error(capsys, ["experiment"], "give at least one CONFIG")
+
+
+def test_shipped_configs_and_presets_validate():
+    for t in TABLES:
+        for preset in ("ci", "cpu", "paper"):
+            spec = spec_from_dict(_toml(CONFIGS / f"{t}.toml"), preset, t)
+            assert spec.table == t
+        paper_spec = spec_from_dict(_toml(CONFIGS / f"{t}.toml"), "paper", t)
+        assert (paper_spec.width, paper_spec.height, paper_spec.frame) == (1024, 1024, 0)
+        assert paper_spec.scale == 1.0 and not paper_spec.scales
+        if t in ("table2", "table3", "table4"):
+            assert paper_spec.reference_rate == 16 and paper_spec.repeats == 10
+
+
+def _toml(path):
+    import tomllib
+
+    return tomllib.loads(Path(path).read_text())
+
+
+def test_preset_overrides_and_defaults():
+    raw = {"table": "table3", "rates": [5, 6], "presets": {"ci": {"rates": [2], "scale": 0.5}}}
+    top, ci = spec_from_dict(raw), spec_from_dict(raw, "ci")
+    assert top.rates == (5, 6) and top.sweep_rates == (1, 2, 3, 4, 5, 6) and top.scale == 1.0
+    assert ci.rates == (2,) and ci.sweep_rates == (1, 2) and ci.scale_of("curly") == 0.5
+    with pytest.raises(ConfigError, match=r"presets.ci.scale = 2: must be a finite number"):
+        spec_from_dict({"table": "table2", "presets": {"ci": {"scale": 2}}}, "ci")
+
+
+def test_rms_percent_clips_to_unit_range():
+    a = np.zeros((4, 4, 3), np.float32)
+    assert rms_percent(a, a + 0.5) == pytest.approx(50.0)
+    assert rms_percent(a - 3.0, a + 7.0) == pytest.approx(100.0)  # clipped to 0 and 1
+    b = a.copy()
+    b[0, 0, 0] = 1.0
+    assert rms_percent(a, b) == pytest.approx(100 * np.sqrt(1 / 48))
+
+
+def test_lowest_equivalent_renders_upward_and_stops(monkeypatch):
+    asked = []
+
+    def point(run, scene, bvh, rate, ref, coverage=None):
+        asked.append(rate)
+        return {"rate": rate, "equivalent": rate >= 3}
+
+    monkeypatch.setattr(tables, "cone_point", point)
+    known = {5: {"rate": 5, "equivalent": True}}
+    assert tables.lowest_equivalent(None, "s", "aabb", {}, (5, 1, 2, 3, 4), known) == 3
+    assert asked == [1, 2, 3] and sorted(known) == [1, 2, 3, 5]
+    asked.clear()
+    assert tables.lowest_equivalent(None, "s", "aabb", {}, (1, 2), {}) is None
+    assert asked == [1, 2]
+
+
+def test_paper_numbers_match_the_text():
+    assert paper.speedup_at_equivalence("Natural") == pytest.approx(562 / 140)
+    assert min(paper.speedup_at_equivalence(r) for r in paper.ROWS) == pytest.approx(716 / 426)
+    # the paper: "speedups ranging from 1.68 up to 4.01"
+    assert [round(paper.speedup_at_equivalence(r), 2) for r in ("Dark Straight", "Natural")] == [
+        1.68, 4.01]
+    for row in paper.ROWS:
+        assert sum(paper.PHASES_RAY[row]) == pytest.approx(100, abs=0.02)
+        assert sum(paper.PHASES_CONE[row]) == pytest.approx(100, abs=0.02)
+    # "an average intersection test reduction of 63% for the ray tracing ... and 53% for cone"
+    ray, cone = zip(*paper.TEST_REDUCTION.values())
+    assert round(sum(ray) / 6) == 63 and round(sum(cone) / 6) == 53
+
+
+def test_readme_embeds_the_experiment_key_table():
+    from hairjax.experiments.spec import reference_markdown
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert reference_markdown() in readme
