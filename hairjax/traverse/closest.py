@@ -80,8 +80,9 @@ def closest_kernel(tree, prims, origins, dirs, *, k=8, at_nodes=8, cutoff="paper
         # straight into the k-list and AT updates, XLA:CPU fused the cylinder test into those
         # [k]-wide updates and the step ran ~10x slower (measured, see the README).
         hit, t, p = lane.pend_hit, lane.pend_t, lane.pend_prim
+        # A hit into a full list drops one fragment: itself (if farthest) or the k-th one.
         full = lane.frag_prim[k - 1] >= 0
-        overflow = lane.overflow + (hit & full & (t >= lane.frag_t[k - 1])).astype(jnp.int32)
+        overflow = lane.overflow + (hit & full).astype(jnp.int32)
         ft, fp = insert_sorted(lane.frag_t, lane.frag_prim, t, p, hit)
         at_new = atmod.at_insert(lane.at, t, prims.tau(p))
         at_state = jax.tree_util.tree_map(lambda a, b: jnp.where(hit, a, b), at_new, lane.at)
