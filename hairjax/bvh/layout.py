@@ -14,10 +14,10 @@ import functools
 
 import jax
 import jax.numpy as jnp
-from jax import lax
 
 from hairjax.bvh.build import Bvh
 from hairjax.bvh.hybrid import ObbLeaves
+from hairjax.bvh.treelets import path_sums
 
 
 @functools.partial(
@@ -66,15 +66,7 @@ def preorder(children, parent, size):
     is_left = children[p, 0] == jnp.arange(num)
     left_nodes = 2 * size[children[p, 0]] - 1
     step = jnp.where(parent < 0, 0, jnp.where(is_left, 1, 1 + left_nodes)).astype(jnp.int32)
-
-    def body(state):
-        anc, val = state
-        has = anc >= 0
-        a = jnp.maximum(anc, 0)
-        return jnp.where(has, anc[a], -1), val + jnp.where(has, val[a], 0)
-
-    _, pos = lax.while_loop(lambda s: jnp.any(s[0] >= 0), body, (parent, step))
-    return pos
+    return path_sums(parent, step)
 
 
 @jax.jit

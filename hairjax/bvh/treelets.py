@@ -167,19 +167,23 @@ def _optimal_treelets(roots, children, lo, hi, size):
     return internals, jnp.stack(new_children), take(sub_lo, at), take(sub_hi, at), take(sub_size, at)
 
 
-def node_depths(parent):
-    """[N] int32 depth of every node (root 0), by pointer jumping: O(N log depth) work."""
-    anc = parent
-    depth = (parent >= 0).astype(jnp.int32)
+def path_sums(parent, step):
+    """[N] sum of ``step`` over each node's path to the root (the root's own step included),
+    by pointer jumping: O(N log depth) work, no pass per tree level."""
 
     def body(state):
-        anc, depth = state
+        anc, val = state
         has = anc >= 0
         a = jnp.maximum(anc, 0)
-        return jnp.where(has, anc[a], -1), depth + jnp.where(has, depth[a], 0)
+        return jnp.where(has, anc[a], -1), val + jnp.where(has, val[a], 0)
 
-    _, depth = lax.while_loop(lambda s: jnp.any(s[0] >= 0), body, (anc, depth))
-    return depth
+    _, total = lax.while_loop(lambda s: jnp.any(s[0] >= 0), body, (parent, step))
+    return total
+
+
+def node_depths(parent):
+    """[N] int32 depth of every node (root 0)."""
+    return path_sums(parent, (parent >= 0).astype(jnp.int32))
 
 
 @functools.partial(jax.jit, static_argnames=("chunk", "gamma"))
