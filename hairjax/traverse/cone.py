@@ -8,8 +8,12 @@ coverage estimate of the segment inside the cone (``hairjax.geometry.coverage``)
   leaf. Both are conservative: no box holding a point of the cone is reported missed, and the
   returned ``t_enter`` is a lower bound of the axial depth of every cone point in the box. A
   fragment's depth is the axial depth of one of its shading points, a point of the cylinder (so
-  of the leaf's box) inside the cone, hence >= t_enter; culling a node whose t_enter exceeds the
-  cut-off therefore never loses a fragment nearer than the cut-off.
+  of the leaf's box) on a ray inside the cone, hence >= t_enter; culling a node whose t_enter
+  exceeds the cut-off therefore never loses a fragment nearer than the cut-off. One exception
+  in principle: an analytic fragment that no spiral ray and not the axis ray hits takes the
+  cylinder point nearest the axis, and the orthographic area may count a sliver the true
+  (perspective) cone just misses; such a fragment could be culled. tests/test_cone.py compares
+  the walk with brute force over all segments and finds no loss.
 * leaf: ``cone_coverage_rays5`` (``coverage_rule`` = the paper's rule) or
   ``cone_coverage_analytic`` (strand-end flags from ``strand_ends``). A hit is a fragment
   (depth, prim, coverage f); every fragment feeds AT with tau = (1 - f) + f * transparency, and
