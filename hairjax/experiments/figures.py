@@ -99,7 +99,7 @@ def fig_rms_speedup(results, figures_dir, written) -> None:
          lambda c, ref: ref["mean_seconds"] / max(c["seconds"], 1e-12),
          lambda row, r: paper.speedup(row, r), "spp"),
     ):
-        fig, (ax, axp) = plt.subplots(1, 2, figsize=(11, 4), sharey=False)
+        fig, (ax, axp) = plt.subplots(1, 2, figsize=(11, 4), layout="constrained")
         for scene, row in rows.items():
             cones = sorted((r, c) for (r, cv), c in row["cones"].items() if cv == cov)
             x = [r if xs == "rate" else r * r for r, _ in cones]
@@ -168,7 +168,7 @@ def fig_error_vs_time(results, figures_dir, written) -> None:
     n = len(scenes)
     cols = min(3, n)
     fig, axes = plt.subplots((n + cols - 1) // cols, cols, figsize=(4.2 * cols, 3.6 * (
-        (n + cols - 1) // cols)), squeeze=False)
+        (n + cols - 1) // cols)), squeeze=False, layout="constrained")
     for ax, scene in zip(axes.flat, scenes):
         mine = {(p["method"], p["coverage"], p["rate"], p.get("reference_frame")): p
                 for p in pts if p["scene"] == scene}.values()
