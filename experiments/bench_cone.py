@@ -25,10 +25,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import platform
 import sys
 import time
 from pathlib import Path
+
+# One host device per core, as the CLI does (set before jax starts).
+os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count()}")
 
 import jax
 import numpy as np
@@ -111,6 +115,7 @@ def run_one(cfg, scene, label, log, repeat=1, progress=False):
         "coverage_rule": cfg.render.coverage_rule if cfg.render.method == "cone" else None,
         "seed": cfg.render.seed,
         "seconds": tm["total"],
+        "cpu_seconds": tm["cpu"],
         "trace": tm["trace"],
         "transmittance": tm["transmittance"],
         "shading": tm["shading"],
@@ -170,7 +175,7 @@ def main(argv=None) -> int:
     print(f"# bench_cone {'quick' if args.quick else 'full'}: {cfg.scene.file or 'procedural '}"
           f"{cfg.scene.procedural or ''} scale {cfg.scene.scale:g}, {args.size}x{args.size}, "
           f"{scene.num_strands} strands / {scene.bvh['leaves']} segments, {args.bvh} BVH; "
-          f"jax {jax.__version__} {jax.default_backend()} python {platform.python_version()} "
+          f"jax {jax.__version__} {jax.default_backend()} x{len(jax.devices())} python {platform.python_version()} "
           f"{platform.machine()}")
 
     images = {}
@@ -210,6 +215,8 @@ def main(argv=None) -> int:
                            args.repeat, args.progress)
         row["rms"] = rms_percent(img, ref)
         row["speedup"] = ref_seconds / max(row["seconds"], 1e-9)
+        row["cpu_speedup"] = rows[0].get("cpu_seconds", float("nan")) / max(
+            row["cpu_seconds"], 1e-9)
         row["tuned"] = bool(extra)
         log(f"#   RMS {row['rms']:.3f}%, {row['speedup']:.2f}x faster than the reference")
         rows.append(row)

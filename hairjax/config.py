@@ -211,6 +211,9 @@ class RenderConfig:
     cutoff_factor: float = _f(1.13, _num(1.0), "the paper's cut-off factor")
     shadow_threshold: float = _f(0.05, _num(0.0, 1.0, True, True), "shadow rays stop below this "
                                  "transmittance")
+    shadow_min_weight: float = _f(0.0, _num(0.0, 1.0), "shadow rays only from fragments that "
+                                  "add more than this to the pixel (weight x visibility); 0 skips "
+                                  "exactly the hidden ones: the image is unchanged")
     obb_factor: float = _f(15.0, _num(0.0, lo_open=True), "hybrid BVH: OBB leaf when AABB volume "
                            "> factor x OBB volume")
     obb_storage: str = _f("derived", _choice("derived", "matrix"), "hybrid BVH: OBB leaf frames "

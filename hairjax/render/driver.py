@@ -19,6 +19,7 @@ from hairjax.bvh import hybrid, layout, treelets
 from hairjax.camera import camera_from_config
 from hairjax.config import Config, load_hair
 from hairjax.hair import segments_of
+from hairjax.render import at as atmod
 from hairjax.render import compiled as compiled_passes
 from hairjax.render.passes import Lights, shading_pass, transmittance_pass
 from hairjax.render.raytrace import ray_trace_pass
@@ -127,11 +128,29 @@ def tile_pixels(cfg: Config, samples_per_pixel: int, points_per_fragment: int,
     return int(-(-pixels // align) * align)
 
 
-@functools.partial(jax.jit, static_argnames=("threshold", "lanes", "refill_every"))
-def _transmittance(tree, prims, lights, frags, *, threshold, lanes, refill_every):
+def shadow_points(frags, min_weight):
+    """Points [S, K, Q] that need shadow rays: real ones whose fragment adds more than
+    ``min_weight`` to its pixel (coverage x (1 - transparency) x the AT visibility in front).
+
+    Why this is exact at 0: shading multiplies a fragment's colour by exactly that product, so a
+    hidden fragment (behind an opaque one, where the visibility is exactly 0) contributes 0
+    whatever its transmittance; its shadow rays were pure cost (most of them for opaque hair).
+    Above 0 the image changes by at most ``min_weight`` x colour per skipped fragment.
+    ``min_weight=None`` keeps every real point (the paper's: the reference in tests).
+    """
+    if min_weight is None:
+        return frags["point_ok"]
+    vis = jax.vmap(jax.vmap(atmod.at_visibility, in_axes=(None, 0)))(frags["at"], frags["frag_t"])
+    adds = frags["frag_weight"] * vis  # [S, K]
+    return frags["point_ok"] & (adds > min_weight)[:, :, None]
+
+
+@functools.partial(jax.jit, static_argnames=("threshold", "lanes", "refill_every",
+                                             "min_weight"))
+def _transmittance(tree, prims, lights, frags, *, threshold, lanes, refill_every, min_weight):
     return transmittance_pass(tree, prims, lights, frags["points"], jnp.maximum(
-        frags["frag_prim"], 0), frags["point_ok"], threshold=threshold, lanes=lanes,
-        refill_every=refill_every)
+        frags["frag_prim"], 0), shadow_points(frags, min_weight), threshold=threshold,
+        lanes=lanes, refill_every=refill_every)
 
 
 @jax.jit
@@ -199,11 +218,15 @@ class _Clock:
 
     def __init__(self):
         self.times = {"trace": 0.0, "transmittance": 0.0, "shading": 0.0}
+        # CPU seconds of this process (all threads) in the phases: on a shared machine they
+        # move much less with the other load than wall time does.
+        self.cpu = 0.0
 
     def run(self, name, fn, *args):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = jax.block_until_ready(fn(*args))
         self.times[name] += time.perf_counter() - t0
+        self.cpu += time.process_time() - c0
         return out
 
 
@@ -222,7 +245,7 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
     starts = list(range(0, total, per_tile))
     background = jnp.asarray(cfg.image.background, jnp.float32)
     transmit = functools.partial(_transmittance, threshold=r.shadow_threshold, lanes=r.lanes,
-                                 refill_every=r.refill_every)
+                                 refill_every=r.refill_every, min_weight=r.shadow_min_weight)
     # The transmittance pass's first input: the BVH for shadow rays, or the shadow maps, built
     # here once per render (not per tile); their build counts as transmittance time.
     shadow_src, vol_times = scene.tree, {"compile": 0.0, "build": 0.0}
@@ -282,7 +305,7 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
         "alpha": alpha.reshape(height, width),
         "tests": tests.reshape(height, width, 2),
         "timings": {**clock.times, "total": seconds, "compile": t_compile,
-                    "wall": time.perf_counter() - t_start},
+                    "wall": time.perf_counter() - t_start, "cpu": clock.cpu},
         "counters": {
             "node_tests_per_pixel": float(tests[:, 0].mean()),
             "prim_tests_per_pixel": float(tests[:, 1].mean()),

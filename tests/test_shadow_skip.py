@@ -1,0 +1,103 @@
+"""Shadow rays only where they can change the image (``render.shadow_min_weight``).
+
+A fragment enters its pixel with weight x AT visibility; behind opaque hair that product is
+exactly 0, so its shadow rays cannot matter. At the default (0) the image must be bit-identical
+to tracing every point's shadow rays, with fewer rays; above 0 the change per pixel is bounded
+by K x min_weight x the brightest a shading point can be.
+"""
+
+import dataclasses
+import functools
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hairjax.config import config_from_dict
+from hairjax.render import driver
+
+BASE = {
+    "name": "skip",
+    "scene": {"procedural": "straight", "scale": 0.03},
+    "image": {"width": 24, "height": 24},
+    "render": {"lanes": 128},
+}
+
+
+def cfg(**render):
+    raw = json.loads(json.dumps(BASE))
+    raw["render"].update(render)
+    return config_from_dict(raw)
+
+
+@functools.cache
+def scene(opaque, scale=0.03):
+    raw = json.loads(json.dumps(BASE))
+    raw["scene"]["scale"] = scale
+    s = driver.prepare(config_from_dict(raw))
+    if opaque:  # every hair opaque: all fragments behind the first one of a ray are hidden
+        s = dataclasses.replace(s, prims=dataclasses.replace(
+            s.prims, transparency=None, default_transparency=0.0))
+    return s
+
+
+def passes(c, s, min_weight):
+    """(rgb [P, 3], alpha [P], shadow rays cast, samples with a fragment) of the whole image
+    in one tile."""
+    r = c.render
+    trace, _ = driver._trace_fn(c, plain=False)
+    total = c.image.width * c.image.height
+    ids = np.arange(total)
+    frags = trace(s.tree, s.prims, s.camera, jnp.asarray(ids % c.image.width, jnp.int32),
+                  jnp.asarray(ids // c.image.width, jnp.int32), jnp.int32(r.seed))
+    trans, counts = driver._transmittance(
+        s.tree, s.prims, s.lights, frags, threshold=r.shadow_threshold, lanes=r.lanes,
+        refill_every=r.refill_every, min_weight=min_weight)
+    rgb, alpha = driver._shade(s.prims, s.lights, frags, trans,
+                               jnp.asarray(c.image.background, jnp.float32),
+                               shading=c.shading, spp=r.rate * r.rate)
+    hit = int((np.asarray(frags["frag_prim"])[:, 0] >= 0).sum())
+    return np.asarray(rgb), np.asarray(alpha), int(counts[2]), hit
+
+
+@pytest.mark.parametrize("method", ["ray", "cone"])
+def test_skipping_hidden_fragments_changes_nothing_but_the_ray_count(method):
+    c = cfg(method=method, rate=2)
+    s = scene(opaque=True)
+    rgb_all, a_all, n_all, _ = passes(c, s, None)
+    rgb, a, n, hit = passes(c, s, 0.0)
+    np.testing.assert_array_equal(rgb, rgb_all)
+    np.testing.assert_array_equal(a, a_all)
+    assert a_all.max() > 0.2  # the hair is in view
+    assert n <= n_all
+    if method == "ray":  # opaque hair: only a ray's first fragment is seen, lit by each light
+        assert n == hit * len(c.lights) < n_all
+    # (a cone's fragments are partial: coverage < 1 leaves the ones behind visible)
+
+
+def test_a_positive_min_weight_changes_pixels_by_at_most_its_bound():
+    mw = 0.05
+    c = cfg(method="cone", rate=2)
+    s = scene(opaque=False, scale=0.3)  # dense enough for fragments behind fragments
+    rgb_all, a_all, n_all, _ = passes(c, s, None)
+    rgb, a, n, _ = passes(c, s, mw)
+    np.testing.assert_array_equal(a, a_all)  # alpha comes from AT, not from shadows
+    assert n < n_all
+    sh = c.shading
+    # brightest a point can be: ambient + every light fully lit with the highest highlight
+    radiance = np.array([lc.intensity for lc in c.lights]) / np.pi
+    brightest = sh.ambient + radiance.sum() * (sh.diffuse + sh.specular)
+    diff = np.abs(rgb - rgb_all)
+    assert diff.max() <= c.render.fragments * mw * brightest
+    assert diff.max() > 0  # something was skipped that mattered a little
+
+
+def test_render_uses_the_config_value():
+    c = cfg(method="cone", rate=1)
+    s = scene(opaque=False, scale=0.3)
+    exact = driver.render(c, s)
+    skipping = driver.render(dataclasses.replace(
+        c, render=dataclasses.replace(c.render, shadow_min_weight=0.05)), s)
+    assert 0 < skipping["counters"]["shadow_rays"] < exact["counters"]["shadow_rays"]
+    np.testing.assert_allclose(skipping["image"], exact["image"], atol=0.2)
