@@ -11,13 +11,18 @@ camera) twice, with seeds 0 and 1.
 
 * RMS: over all pixels and channels of clip(image, 0, 1), in percent of the [0, 1] range,
   against the seed-0 reference.
-* Equivalence rule: a cone image is equivalent to the reference when its RMS to the seed-0
-  reference is at most the reference's own seed-to-seed RMS (seed 0 vs seed 1). Since the
-  cone's RMS contains the seed-0 image's noise s once and the seed-to-seed RMS contains it
-  twice (sqrt(2) s), this says: the cone's bias is at most one reference's noise.
+* Equivalence, two rules, both reported. strict: the cone's RMS to the seed-0 reference is at
+  most the reference's own seed-to-seed RMS (seed 0 vs seed 1). Since the cone's RMS contains
+  the seed-0 image's noise s once and the seed-to-seed RMS contains it twice (sqrt(2) s), this
+  says: the cone's bias is at most one reference's noise. paper: RMS <= --paper-threshold
+  (1.5%), about where the paper's Tables 2-3 draw the line (Straight equivalent at 5x5 with
+  1.49%; its equivalent rates range over 0.86-1.53%).
 * Times: the driver's trace + transmittance + shading seconds (compile excluded, reported
-  apart; with --repeat N the fastest of N renders); speedup = reference seconds / cone seconds at the lowest equivalent rate.
-* Also: rays5 with the paper's coverage rule off at 2x2 (the rule's effect on RMS).
+  apart; with --repeat N the fastest of N renders); speedup = reference seconds / cone seconds
+  at the lowest equivalent rate; the same ratio of the passes' CPU seconds is reported beside
+  it (it moves less with the machine's other load).
+* Also: rays5 with the paper's coverage rule off at 2x2, when 2 is among the rates (the rule's
+  effect on RMS); ``--tuned-rates`` adds analytic runs with ``--tuned``'s overrides.
 """
 
 from __future__ import annotations
@@ -59,11 +64,19 @@ def parse_rates(text):
 
 
 def parse_overrides(text):
-    """'cutoff=exact,fragments=32' -> {'cutoff': 'exact', 'fragments': 32}."""
+    """'cutoff=exact,fragments=32,shadow_min_weight=0.01' -> {'cutoff': 'exact', 'fragments': 32,
+    'shadow_min_weight': 0.01}."""
     out = {}
     for item in filter(None, (x.strip() for x in text.split(","))):
         key, _, val = item.partition("=")
-        out[key.strip()] = int(val) if val.strip().lstrip("-").isdigit() else val.strip()
+        val = val.strip()
+        for kind in (int, float):
+            try:
+                val = kind(val)
+                break
+            except ValueError:
+                pass
+        out[key.strip()] = val
     return out
 
 
@@ -152,11 +165,13 @@ def main(argv=None) -> int:
     ap.add_argument("--ref-cache", default=None, metavar="DIR",
                     help="keep the reference renders here and reuse them when the config "
                     "matches (they take most of a full run's time)")
+    ap.add_argument("--paper-threshold", type=float, default=1.5, metavar="PERCENT",
+                    help="the second equivalence rule: RMS at most this")
     ap.add_argument("--json", default=None, help="write all rows and the summary here")
     ap.add_argument("--save-images", default=None, help="folder for .npy images")
     args = ap.parse_args(argv)
     args.size = args.size or (64 if args.quick else 256)
-    rates = parse_rates(args.rates or ("1-3" if args.quick else "1-6"))
+    rates = parse_rates(("1-3" if args.quick else "1-6") if args.rates is None else args.rates)
     ref_rate = args.ref_rate or (8 if args.quick else 16)
 
     def log(msg):
@@ -204,7 +219,8 @@ def main(argv=None) -> int:
     log(f"# reference seed-to-seed RMS {noise:.3f}%")
     # rate-major, so a run stopped early still has both modes at the low rates
     runs = [(cov, rate, True, {}) for rate in rates for cov in ("rays5", "analytic")]
-    runs.append(("rays5", 2, False, {}))
+    if 2 in rates:
+        runs.append(("rays5", 2, False, {}))
     tuned = parse_overrides(args.tuned)
     runs += [("analytic", rate, True, tuned) for rate in parse_rates(args.tuned_rates)]
     for cov, rate, rule, extra in runs:
@@ -237,36 +253,41 @@ def main(argv=None) -> int:
         print(f"{r['label']:<52}{r['seconds']:>9.2f}{r['compile']:>9.1f}{r['rms']:>8.3f}"
               f"{sp:>8}{r['node_tests_per_pixel']:>10.0f}{r['prim_tests_per_pixel']:>10.1f}"
               f"{r['overflow_samples']:>10}")
+    rules = {"strict": noise, "paper": args.paper_threshold}
     summary = {"reference_seed_to_seed_rms": noise, "reference_seconds": ref_seconds,
-               "rule": "RMS(cone, ref seed 0) <= RMS(ref seed 0, ref seed 1)"}
-    print(f"# equivalence rule: RMS(cone, reference seed 0) <= the reference's seed-to-seed RMS "
-          f"= {noise:.3f}%")
-    for cov in ("rays5", "analytic"):
-        eq = [r for r in rows if r.get("coverage") == cov and r["coverage_rule"]
-              and not r["tuned"] and r["rms"] <= noise]
-        best = min(eq, key=lambda r: r["rate"]) if eq else None
-        summary[cov] = None if best is None else {
-            "rate": best["rate"], "rms": best["rms"], "seconds": best["seconds"],
-            "speedup": best["speedup"]}
-        if best is None:
-            closest = min((r for r in rows if r.get("coverage") == cov and r["coverage_rule"]
-                           and not r["tuned"]), key=lambda r: r["rms"])
-            print(f"# {cov}: no rate in {rates[0]}..{rates[-1]} is equivalent (lowest RMS "
-                  f"{closest['rms']:.3f}% at {closest['rate']}x{closest['rate']})")
-        else:
-            print(f"# {cov}: lowest equivalent rate {best['rate']}x{best['rate']} (RMS "
-                  f"{best['rms']:.3f}%), {best['seconds']:.2f} s vs reference "
-                  f"{ref_seconds:.2f} s: speedup {best['speedup']:.2f}x")
-    tuned_eq = [r for r in rows if r.get("tuned") and r["rms"] <= noise]
+               "reference_cpu_seconds": rows[0].get("cpu_seconds"),
+               "rules": {"strict": "RMS(cone, ref seed 0) <= RMS(ref seed 0, ref seed 1) = "
+                         f"{noise:.3f}%",
+                         "paper": f"RMS(cone, ref seed 0) <= {args.paper_threshold:g}%"}}
+    print(f"# equivalence, strict: RMS(cone, reference seed 0) <= the reference's seed-to-seed "
+          f"RMS = {noise:.3f}%; paper: RMS <= {args.paper_threshold:g}% (the RMS at which the "
+          f"paper's Tables 2-3 call its Straight scene equivalent, 5x5: 1.49%)")
+    groups = [(cov, lambda r, c=cov: r.get("coverage") == c and r["coverage_rule"]
+               and not r["tuned"]) for cov in ("rays5", "analytic")]
     if any(r.get("tuned") for r in rows):
-        best = min(tuned_eq, key=lambda r: r["rate"]) if tuned_eq else None
-        summary["analytic_tuned"] = None if best is None else {
-            "rate": best["rate"], "rms": best["rms"], "seconds": best["seconds"],
-            "speedup": best["speedup"], "overrides": tuned}
-        print(f"# analytic with {args.tuned}: " + (
-            "no rate equivalent" if best is None else
-            f"lowest equivalent rate {best['rate']}x{best['rate']} (RMS {best['rms']:.3f}%), "
-            f"speedup {best['speedup']:.2f}x"))
+        groups.append(("analytic_tuned", lambda r: bool(r.get("tuned"))))
+    for name, pick in groups:
+        runs = [r for r in rows if pick(r)]
+        if not runs:
+            continue
+        summary[name] = {}
+        for rule, limit in rules.items():
+            eq = [r for r in runs if r["rms"] <= limit]
+            best = min(eq, key=lambda r: r["rate"]) if eq else None
+            summary[name][rule] = None if best is None else {
+                k: best[k] for k in ("rate", "rms", "seconds", "speedup", "cpu_seconds",
+                                     "cpu_speedup")}
+            if best is None:
+                closest = min(runs, key=lambda r: r["rms"])
+                print(f"# {name}, {rule}: no rate is equivalent (lowest RMS "
+                      f"{closest['rms']:.3f}% at {closest['rate']}x{closest['rate']})")
+            else:
+                print(f"# {name}, {rule}: lowest equivalent rate {best['rate']}x{best['rate']} "
+                      f"(RMS {best['rms']:.3f}%), {best['seconds']:.2f} s vs reference "
+                      f"{ref_seconds:.2f} s: speedup {best['speedup']:.2f}x (CPU time "
+                      f"{best['cpu_speedup']:.2f}x)")
+    if "analytic_tuned" in summary:
+        summary["analytic_tuned"]["overrides"] = tuned
     on = next((r for r in rows if r.get("coverage") == "rays5" and r["rate"] == 2
                and r["coverage_rule"] and not r["tuned"]), None)
     off = next((r for r in rows if r.get("coverage") == "rays5" and r["rate"] == 2
