@@ -18,7 +18,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from hairjax.errors import HairjaxError
+from hairjax.errors import ConfigError, HairjaxError
 
 __all__ = ["COMMANDS", "Command", "main"]
 
@@ -308,13 +308,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _enable_compilation_cache() -> None:
-    """Keep XLA executables between runs (``~/.cache/hairjax/xla``; HAIRJAX_XLA_CACHE=off
+    """Keep XLA executables between runs (``~/.cache/hairjax/xla-lru``; HAIRJAX_XLA_CACHE=off
     disables it): most of a first small render is compilation, the same on every run."""
     import os
 
-    where = os.environ.get("HAIRJAX_XLA_CACHE", str(Path.home() / ".cache" / "hairjax" / "xla"))
+    # "xla-lru": jax's size-bounded cache keeps an access-time file beside each entry and fails
+    # (a warning per compile) on a folder written without them, as our unbounded "xla" was.
+    where = os.environ.get("HAIRJAX_XLA_CACHE",
+                           str(Path.home() / ".cache" / "hairjax" / "xla-lru"))
     if where.lower() in ("off", "0", "no", ""):
         return
+    limit = cache_limit_bytes()  # a bad value fails before anything is configured
     import jax
 
     jax.config.update("jax_compilation_cache_dir", where)
@@ -323,6 +327,28 @@ def _enable_compilation_cache() -> None:
     # otherwise compile again (default config, warm: prepare 1.5 s CPU instead of 3.1 s; its
     # cache entries take 1.1 MB instead of 0.85 MB).
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    # Bounded, least recently used entries evicted first: a cache that keeps every executable
+    # otherwise grows with every config and jax version tried (118 MB after one session's work).
+    jax.config.update("jax_compilation_cache_max_size", limit)
+
+
+CACHE_LIMIT_MB = 1024
+
+
+def cache_limit_bytes() -> int:
+    """The persistent cache's size limit: HAIRJAX_XLA_CACHE_MB (MiB, -1 = no limit), default
+    ``CACHE_LIMIT_MB``; ConfigError naming the variable for anything but an integer >= -1."""
+    import os
+
+    raw = os.environ.get("HAIRJAX_XLA_CACHE_MB", str(CACHE_LIMIT_MB))
+    try:
+        mb = int(raw)
+    except ValueError:
+        mb = -2
+    if mb < -1:
+        raise ConfigError(f"HAIRJAX_XLA_CACHE_MB = {raw!r}: must be an integer number of MiB "
+                          "(-1 = no limit)")
+    return -1 if mb == -1 else mb << 20
 
 
 def _one_device_per_core() -> None:
@@ -341,10 +367,10 @@ def _one_device_per_core() -> None:
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand; return its exit code (argparse's own usage errors exit 2 too)."""
     args = build_parser().parse_args(argv)
-    if args.command in ("bvh", "render", "experiment"):
-        _one_device_per_core()
-        _enable_compilation_cache()
     try:
+        if args.command in ("bvh", "render", "experiment"):
+            _one_device_per_core()
+            _enable_compilation_cache()
         return COMMANDS[args.command].run(args)
     except HairjaxError as e:
         print(f"hairjax: error: {str(e).splitlines()[0] if str(e) else type(e).__name__}",

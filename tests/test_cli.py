@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from hairjax import cli
+from hairjax.errors import ConfigError
 from hairjax.hair import Hair
 
 HAS_HAIRFILE = importlib.util.find_spec("hairjax.hairfile") is not None
@@ -168,3 +169,22 @@ def test_installed_console_script(tmp_path):
                           capture_output=True, text=True, timeout=120, check=False)
     assert good.returncode == 0, good.stderr
     assert json.loads(good.stdout)["strands"] == 10
+
+
+def test_persistent_cache_limit_from_the_environment(monkeypatch, capsys):
+    monkeypatch.delenv("HAIRJAX_XLA_CACHE_MB", raising=False)
+    assert cli.cache_limit_bytes() == cli.CACHE_LIMIT_MB << 20
+    monkeypatch.setenv("HAIRJAX_XLA_CACHE_MB", "64")
+    assert cli.cache_limit_bytes() == 64 << 20
+    monkeypatch.setenv("HAIRJAX_XLA_CACHE_MB", "-1")
+    assert cli.cache_limit_bytes() == -1
+    for bad in ("lots", "-5", "1.5"):
+        monkeypatch.setenv("HAIRJAX_XLA_CACHE_MB", bad)
+        with pytest.raises(ConfigError, match="HAIRJAX_XLA_CACHE_MB"):
+            cli.cache_limit_bytes()
+    # the CLI: one line, exit 2, before any work
+    monkeypatch.setenv("HAIRJAX_XLA_CACHE", "/nonexistent/never-created")
+    assert cli.main(["render", "configs/default.toml"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    want = "hairjax: error: HAIRJAX_XLA_CACHE_MB = '1.5': must be an integer number of MiB"
+    assert err == [want + " (-1 = no limit)"]

@@ -75,7 +75,7 @@ except ImportError:  # pragma: no cover
 
 
 def _xla_cache():
-    """The CLI's persistent XLA cache (``~/.cache/hairjax/xla``, HAIRJAX_XLA_CACHE=off: none)."""
+    """The CLI's persistent XLA cache (``~/.cache/hairjax/xla-lru``, HAIRJAX_XLA_CACHE=off: none)."""
     if jax.config.jax_compilation_cache_dir:
         return
     try:

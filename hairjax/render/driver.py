@@ -147,7 +147,7 @@ def shadow_points(frags, min_weight):
 
 @functools.partial(jax.jit, static_argnames=("threshold", "lanes", "refill_every",
                                              "min_weight"))
-def _transmittance(tree, prims, lights, frags, *, threshold, lanes, refill_every, min_weight):
+def _transmittance(tree, prims, lights, frags, *, threshold, lanes, refill_every, min_weight=0.0):
     return transmittance_pass(tree, prims, lights, frags["points"], jnp.maximum(
         frags["frag_prim"], 0), shadow_points(frags, min_weight), threshold=threshold,
         lanes=lanes, refill_every=refill_every)
