@@ -28,7 +28,6 @@ camera) twice, with seeds 0 and 1.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import platform
@@ -44,14 +43,11 @@ import numpy as np
 
 from hairjax.config import config_from_dict, load_config
 from hairjax.errors import ConfigError
+from hairjax.experiments.runner import rms_percent
 from hairjax.render.driver import prepare, render
 
 ROOT = Path(__file__).resolve().parents[1]
 
-
-def rms_percent(a, b):
-    a, b = (np.clip(np.asarray(x, np.float64), 0.0, 1.0) for x in (a, b))
-    return 100.0 * float(np.sqrt(np.mean((a - b) ** 2)))
 
 
 def parse_rates(text):
@@ -106,9 +102,6 @@ def reference_cache(folder, cfg):
         f"{key.hexdigest()[:12]}"
     return stem.with_suffix(".npy"), stem.with_suffix(".json")
 
-
-def with_render(cfg, **kw):
-    return dataclasses.replace(cfg, render=dataclasses.replace(cfg.render, **kw))
 
 
 def run_one(cfg, scene, label, log, repeat=1, progress=False):
@@ -196,7 +189,7 @@ def main(argv=None) -> int:
     images = {}
     rows = []
     for seed in (0, 1):
-        ref_cfg = with_render(cfg, method="ray", rate=ref_rate, seed=seed)
+        ref_cfg = cfg.with_render(method="ray", rate=ref_rate, seed=seed)
         cached = reference_cache(args.ref_cache, ref_cfg)
         if cached is not None and cached[0].exists():
             row, img = json.loads(cached[1].read_text()), np.load(cached[0])
@@ -226,8 +219,8 @@ def main(argv=None) -> int:
     for cov, rate, rule, extra in runs:
         tag = "".join(f" {k}={v}" for k, v in extra.items())
         label = f"cone {cov}{'' if rule else ' rule-off'}{tag} {rate}x{rate}"
-        row, img = run_one(with_render(cfg, method="cone", rate=rate, coverage=cov,
-                                       coverage_rule=rule, **extra), scene, label, log,
+        row, img = run_one(cfg.with_render(method="cone", rate=rate, coverage=cov,
+                                           coverage_rule=rule, **extra), scene, label, log,
                            args.repeat, args.progress)
         row["rms"] = rms_percent(img, ref)
         row["speedup"] = ref_seconds / max(row["seconds"], 1e-9)

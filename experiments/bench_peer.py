@@ -94,9 +94,6 @@ def scene_config(args, which, tmp):
     return cfg, hair, label
 
 
-def with_render(cfg, **kw):
-    return dataclasses.replace(cfg, render=dataclasses.replace(cfg.render, **kw))
-
 
 def with_size(cfg, scene, size):
     cam = scene.camera
@@ -219,7 +216,7 @@ def run_scene(args, which, mi, dr, tmp, results):
     mits = mitsuba_all(args, mi, dr, curves, scene, cfg)
     ref = hairjax_render(cfg, scene, args.repeat)
     log(f"# hairjax ray {args.ref_rate}x{args.ref_rate}: {ref['seconds']:.2f} s")
-    cone = hairjax_render(with_render(cfg, method="cone", rate=args.cone_rate), scene,
+    cone = hairjax_render(cfg.with_render(method="cone", rate=args.cone_rate), scene,
                           args.repeat)
     log(f"# hairjax cone {args.cone_rate}x{args.cone_rate}: {cone['seconds']:.2f} s")
     hj = {"build": build, "ref": ref, "cone": cone}
@@ -246,14 +243,14 @@ def geometry(args, mi, dr, curves, cfg, scene, hj, mits, hair):
     if reuse and rate == args.ref_rate:
         ray_a = hj["ref"]["alpha"]
     else:
-        ray_a = hairjax_render(with_render(cfg2, rate=rate), scene2, 1)["alpha"]
+        ray_a = hairjax_render(cfg2.with_render(rate=rate), scene2, 1)["alpha"]
     pairs = [(f"hairjax ray {rate}x{rate}", ray_a)]
     cr = args.cone_rate
     for cov in args.iou_cone:
         if reuse and cov == cfg.render.coverage:
             a = hj["cone"]["alpha"]
         else:
-            a = hairjax_render(with_render(cfg2, method="cone", rate=cr, coverage=cov), scene2,
+            a = hairjax_render(cfg2.with_render(method="cone", rate=cr, coverage=cov), scene2,
                                1)["alpha"]
         pairs.append((f"hairjax cone {cov} {cr}x{cr}", a))
     pairs.append((f"Mitsuba {rate * rate} spp seed 1 (noise floor)",

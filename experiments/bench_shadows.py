@@ -24,7 +24,6 @@ process on one prepared scene, so the time ratios hold on a shared, noisy machin
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import platform
 import sys
@@ -32,18 +31,14 @@ import time
 from pathlib import Path
 
 import jax
-import numpy as np
 
 from hairjax.config import config_from_dict, load_config
 from hairjax.errors import ConfigError
+from hairjax.experiments.runner import rms_percent
 from hairjax.render.driver import prepare, render
 
 ROOT = Path(__file__).resolve().parents[1]
 
-
-def rms_percent(a, b):
-    a, b = (np.clip(np.asarray(x, np.float64), 0.0, 1.0) for x in (a, b))
-    return 100.0 * float(np.sqrt(np.mean((a - b) ** 2)))
 
 
 def base_config(args):
@@ -58,9 +53,6 @@ def base_config(args):
                        [f"image.width={args.size}", f"image.height={args.size}",
                         f'render.method="{args.method}"', f"render.rate={args.rate}", *args.set])
 
-
-def with_render(cfg, **kw):
-    return dataclasses.replace(cfg, render=dataclasses.replace(cfg.render, **kw))
 
 
 def run_one(cfg, scene, label, log, repeat):
@@ -125,7 +117,7 @@ def main(argv=None) -> int:
                                   log, args.repeat)
     rows.append(row)
     for g in grids:
-        row, images[g] = run_one(with_render(cfg, shadows="volume", shadow_grid=g), scene,
+        row, images[g] = run_one(cfg.with_render(shadows="volume", shadow_grid=g), scene,
                                  f"{args.method} {args.rate}x{args.rate} volume {g}", log,
                                  args.repeat)
         row["rms_vs_rays"] = rms_percent(images[g], images["rays"])
@@ -141,7 +133,7 @@ def main(argv=None) -> int:
     if ref_rate:
         refs, ref_rows = [], []
         for seed in (0, 1):
-            rc = with_render(cfg, method="ray", rate=ref_rate, seed=seed, shadows="rays")
+            rc = cfg.with_render(method="ray", rate=ref_rate, seed=seed, shadows="rays")
             r, img = run_one(rc, scene, f"ray {ref_rate}x{ref_rate} rays seed {seed}", log, 1)
             refs.append(img)
             ref_rows.append(r)
@@ -150,8 +142,8 @@ def main(argv=None) -> int:
             row["rms_vs_ref"] = rms_percent(images[key], refs[0])
         # the map under the reference itself: its cost without the cone's
         g = grids[len(grids) // 2]
-        rv, img_v = run_one(with_render(cfg, method="ray", rate=ref_rate, shadows="volume",
-                                        shadow_grid=g), scene,
+        rv, img_v = run_one(cfg.with_render(method="ray", rate=ref_rate, shadows="volume",
+                                            shadow_grid=g), scene,
                             f"ray {ref_rate}x{ref_rate} volume {g}", log, 1)
         r0 = ref_rows[0]
         r0["rms_vs_ref"] = 0.0

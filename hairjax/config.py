@@ -288,6 +288,11 @@ class Config:
         """The full resolved config as plain JSON-able data (``config_from_dict`` inverts it)."""
         return _plain(dataclasses.asdict(self))
 
+    def with_render(self, **changes) -> Config:
+        """This config with ``[render]`` fields replaced, unvalidated: for sweeps in code over
+        values the caller knows are valid (``config_from_dict`` checks user input)."""
+        return dataclasses.replace(self, render=dataclasses.replace(self.render, **changes))
+
 
 def _plain(v):
     if isinstance(v, dict):

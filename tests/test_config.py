@@ -284,3 +284,12 @@ def test_subsample_strands_keeps_whole_strands_deterministically():
         np.testing.assert_array_equal(sub.thickness[a:b], hair.thickness[o0:o1])
         np.testing.assert_array_equal(sub.colors[a:b], hair.colors[o0:o1])
     assert subsample_strands(hair, 1e-6, 0).num_strands == 1
+
+
+def test_with_render_replaces_only_render_fields():
+    cfg = default_config()
+    swept = cfg.with_render(method="ray", rate=3)
+    assert (swept.render.method, swept.render.rate) == ("ray", 3)
+    assert swept.render.fragments == cfg.render.fragments
+    assert (swept.scene, swept.image, swept.lights) == (cfg.scene, cfg.image, cfg.lights)
+    assert (cfg.render.method, cfg.render.rate) == ("cone", 4)  # the original is unchanged
