@@ -90,14 +90,20 @@ def base_config(args):
     return cfg
 
 
+# Render keys the ray tracer never reads: a new cone option must not invalidate the references.
+CONE_ONLY_KEYS = ("coverage", "coverage_rule", "shading_points", "cone_points", "composite")
+
+
 def reference_cache(folder, cfg):
-    """(image .npy, row .json) paths of a cached reference render, keyed by its whole config
-    (a hash of ``cfg.to_dict()``), or None without ``--ref-cache``."""
+    """(image .npy, row .json) paths of a cached reference render, keyed by its config (a hash
+    of ``cfg.to_dict()`` without ``CONE_ONLY_KEYS``), or None without ``--ref-cache``."""
     if not folder:
         return None
     import hashlib
 
-    key = hashlib.sha256(json.dumps(cfg.to_dict(), sort_keys=True, default=str).encode())
+    d = cfg.to_dict()
+    d["render"] = {k: v for k, v in d["render"].items() if k not in CONE_ONLY_KEYS}
+    key = hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode())
     stem = Path(folder) / f"ref_{cfg.render.rate}x{cfg.render.rate}_seed{cfg.render.seed}_" \
         f"{key.hexdigest()[:12]}"
     return stem.with_suffix(".npy"), stem.with_suffix(".json")

@@ -225,6 +225,12 @@ class RenderConfig:
     coverage_rule: bool = _f(True, _bool, "original code's rule: discard coverage <= 0.3, store "
                              "(hits + 0.2) / 5")
     shading_points: int = _f(4, _choice(3, 4), "hit points shaded per cone fragment")
+    cone_points: str = _f("spiral", _choice("spiral", "chord"), "where a cone fragment is "
+                          "shaded: at the spiral rays' hits (the paper's), or spread evenly along "
+                          "the covered stretch of hair (analytic coverage only)")
+    composite: str = _f("at", _choice("at", "mask"), "cone: each fragment's visibility from the "
+                        "adaptive-transparency curve (the paper's), or from a 32-point coverage "
+                        "mask of the cone's disc (who hides whom), scaled to AT's alpha")
     shadows: str = _f("rays", _choice("rays", "volume"), "light transmittance: shadow rays from "
                       "every shading point (the paper's), or a volumetric shadow map per "
                       "directional light")
@@ -388,6 +394,9 @@ def _resolve(raw: dict, ctx: _Ctx, base_dir: Path, default_name: str) -> Config:
     elif r.method == "cone" and r.rate > 8:
         raise ctx.error("render.rate", 'must be an integer in 1..8 for method "cone" (the paper '
                         "uses 1..6)", r.rate)
+    if r.method == "cone" and r.cone_points == "chord" and r.coverage != "analytic":
+        raise ctx.error("render.cone_points", 'needs render.coverage = "analytic" (the chord is '
+                        "the covered stretch the exact area measures)", r.cone_points)
 
     lights = DEFAULT_LIGHTS
     if "lights" in raw:

@@ -40,7 +40,7 @@ class ConeHit(NamedTuple):
     """One cone vs one segment. Scalars, except the ``[K]`` shading-point arrays."""
 
     hit: object  # bool: a fragment to store (after the paper rule in rays5 mode)
-    hits: object  # int32: how many of the 5 spiral rays hit (both modes; diagnostics)
+    hits: object  # int32: how many of the 5 spiral rays hit (diagnostics; 0 for chord points)
     coverage: object  # f32 in [0, 1]: the fragment's coverage f (0 when not hit)
     depth: object  # f32 axial depth of the fragment (nearest shading point); tmax when not hit
     valid: object  # [K] bool: which shading slots hold a point
@@ -192,36 +192,35 @@ def disc_rect_fraction(u0, u1, v0, v1, radius):
     return jnp.where(tiny, inside.astype(jnp.float32), jnp.where((u1 > u0) & (v1 > v0), f, 0.0))
 
 
-def cone_coverage_analytic(cone: Cone, p0, p1, r, tmin, tmax, k=4, end0=False, end1=False):
-    """Analytic coverage: area fraction of the cone's disc covered by the projected segment.
+class DiscFrame(NamedTuple):
+    """A segment seen from a cone, in the plane of the cone's disc at the closest approach.
 
-    Geometry: find the closest approach of the cone axis to the segment axis (segment parameter
-    clamped to [0, L]); its axial depth tau_c fixes the disc radius R = r0 + tau_c tan_a. Project
-    the segment orthographically along d onto the disc plane: an infinite cylinder of radius r
-    projects to a band of half-width exactly r (its silhouette), at signed offset = the
-    line-to-line distance, so a long segment crossing the disc gives the band formula
-    [A(min(R, off + r)) - A(max(-R, off - r))] / (pi R^2). The finite segment is the rectangle
-    between its projected endpoints (the cut planes through p0 and p1 drawn perpendicular to the
-    band): consecutive segments of a straight strand tile the strand's band exactly, with no
-    double count at the joints (and a thin wedge gap / overlap at a bend, as the rays see).
-
-    Strand ends (``end0`` / ``end1``, static or traced bools, default False = interior joint):
-    a flat cap seen at an angle adds a half-ellipse of semi-axes r and r |d.w| beyond the
-    endpoint; at an interior joint it lies inside the neighbour's rectangle, at a strand end it
-    is real. Flagged ends extend the rectangle by the strip of equal area, pi r |d.w| / 4, so an
-    isolated segment (both flags True) has exactly its projected area 2 r L sin + pi r^2 |cos|
-    and a strand seen end-on does not vanish. The tracer passes end flags from ``strand``.
-
-    End-on segments (sin^2 of the axis/segment angle < 1e-8): the band direction is noise; the
-    rectangle is laid along an arbitrary disc direction with zero axial length, so only the end
-    strips remain (area pi r^2 for an isolated segment: its cap disc, exact when fully inside).
-    Perspective across the disc is ignored (relative error ~ tan_a for a tilted segment).
-
-    Shading points: the spiral rays' hits (as rays5); when none hits but f > 0 (a thin hair
-    between the rays), slot 0 holds the axis ray's hit if it has one, else the point of the
-    cylinder surface nearest the cone axis (normal facing the axis).
-    Returns a ``ConeHit``; ``hit`` = f > COVERAGE_MIN with tau_c in [tmin, tmax].
+    u runs along the segment's projected band (``wp``), v across it (``nh``), the cone axis at
+    (0, 0); the segment covers the rectangle [lo_u, hi_u] x [v_off - r, v_off + r] (strand-end
+    strips included) of the disc of radius ``big_r``. Scalars and 3-tuples.
     """
+
+    w: tuple  # unit segment direction
+    length: object
+    seg_ok: object  # bool: the segment has a direction (length > 0)
+    par: object  # bool: seen end-on (the band direction is noise)
+    sa: object  # |d x w|, the projected length per unit length (1 when par)
+    b: object  # d.w
+    s_raw: object  # unclamped segment parameter (distance from p0) of the closest approach
+    s_c: object  # clamped to [0, length]
+    tau_c: object  # its axial depth
+    big_r: object  # disc radius there
+    wp: tuple
+    nh: tuple
+    u0: object  # u of p0
+    v_off: object  # v of the segment's axis
+    lo_u: object
+    hi_u: object
+
+
+def disc_frame(cone: Cone, p0, p1, r, end0=False, end1=False) -> DiscFrame:
+    """The ``DiscFrame`` of segment p0-p1 (radius r) in ``cone`` (see ``cone_coverage_analytic``
+    for the geometry and the strand-end strips)."""
     o, d = cone.o, cone.d
     w, length, seg_ok = normalize3(sub3(p1, p0))
     f = sub3(p0, o)
@@ -248,8 +247,55 @@ def cone_coverage_analytic(cone: Cone, p0, p1, r, tmin, tmax, k=4, end0=False, e
     ext = _PI_4 * r * jnp.abs(b)
     lo_u = u0 - jnp.where(end0, ext, 0.0)
     hi_u = u0 + jnp.where(par, 0.0, length * sa) + jnp.where(end1, ext, 0.0)
+    return DiscFrame(w, length, seg_ok, par, sa, b, s_raw, s_c, tau_c, big_r, wp, nh, u0, v_off,
+                     lo_u, hi_u)
+
+
+def cone_coverage_analytic(cone: Cone, p0, p1, r, tmin, tmax, k=4, end0=False, end1=False,
+                           points="spiral"):
+    """Analytic coverage: area fraction of the cone's disc covered by the projected segment.
+
+    Geometry: find the closest approach of the cone axis to the segment axis (segment parameter
+    clamped to [0, L]); its axial depth tau_c fixes the disc radius R = r0 + tau_c tan_a. Project
+    the segment orthographically along d onto the disc plane: an infinite cylinder of radius r
+    projects to a band of half-width exactly r (its silhouette), at signed offset = the
+    line-to-line distance, so a long segment crossing the disc gives the band formula
+    [A(min(R, off + r)) - A(max(-R, off - r))] / (pi R^2). The finite segment is the rectangle
+    between its projected endpoints (the cut planes through p0 and p1 drawn perpendicular to the
+    band): consecutive segments of a straight strand tile the strand's band exactly, with no
+    double count at the joints (and a thin wedge gap / overlap at a bend, as the rays see).
+
+    Strand ends (``end0`` / ``end1``, static or traced bools, default False = interior joint):
+    a flat cap seen at an angle adds a half-ellipse of semi-axes r and r |d.w| beyond the
+    endpoint; at an interior joint it lies inside the neighbour's rectangle, at a strand end it
+    is real. Flagged ends extend the rectangle by the strip of equal area, pi r |d.w| / 4, so an
+    isolated segment (both flags True) has exactly its projected area 2 r L sin + pi r^2 |cos|
+    and a strand seen end-on does not vanish. The tracer passes end flags from ``strand``.
+
+    End-on segments (sin^2 of the axis/segment angle < 1e-8): the band direction is noise; the
+    rectangle is laid along an arbitrary disc direction with zero axial length, so only the end
+    strips remain (area pi r^2 for an isolated segment: its cap disc, exact when fully inside).
+    Perspective across the disc is ignored (relative error ~ tan_a for a tilted segment).
+
+    Shading points (``points``, static): "spiral", the spiral rays' hits (as rays5); when none
+    hits but f > 0 (a thin hair between the rays), slot 0 holds the axis ray's hit if it has one,
+    else the point of the cylinder surface nearest the cone axis (normal facing the axis).
+    "chord": all k slots, spread evenly along the covered part of the hair (``_chord_points``);
+    no spiral ray is traced and ``hits`` is 0.
+    Returns a ``ConeHit``; ``hit`` = f > COVERAGE_MIN with tau_c in [tmin, tmax].
+    """
+    fr = disc_frame(cone, p0, p1, r, end0, end1)
+    w, length, seg_ok, par, sa = fr.w, fr.length, fr.seg_ok, fr.par, fr.sa
+    s_raw, s_c, tau_c, big_r = fr.s_raw, fr.s_c, fr.tau_c, fr.big_r
+    wp, nh, u0, v_off, lo_u, hi_u = fr.wp, fr.nh, fr.u0, fr.v_off, fr.lo_u, fr.hi_u
     frac = disc_rect_fraction(lo_u, hi_u, v_off - r, v_off + r, big_r)
     hit = seg_ok & (r > 0) & (tau_c >= tmin) & (tau_c <= tmax) & (frac > COVERAGE_MIN)
+    if points == "chord":
+        vals = _chord_points(cone, p0, w, length, r, u0, sa, v_off, big_r, par, s_c, k)
+        valid = hit & jnp.ones((k,), bool)
+        return _pack(hit, jnp.int32(0), frac, jnp.min(vals[0]), valid, vals, tmax)
+    if points != "spiral":
+        raise ValueError(f"points must be 'spiral' or 'chord', not {points!r}")
 
     hit6, tau6, u6, p6, n6 = _spiral_rays(cone, p0, p1, r, tmin, tmax, with_axis=True)
     hit_i, tau = hit6[:N_SPIRAL], tau6[:N_SPIRAL]
@@ -273,7 +319,7 @@ def cone_coverage_analytic(cone: Cone, p0, p1, r, tmin, tmax, k=4, end0=False, e
     nfb = tuple(jnp.where(good, nrad[i], cap_n * w[i]) for i in range(3))
     rr = jnp.where(good, r, 0.0)
     pfb = tuple(p0[i] + s_c * w[i] + rr * nfb[i] for i in range(3))
-    tfb = tau_c + rr * dot3(nfb, d)
+    tfb = tau_c + rr * dot3(nfb, cone.d)
     ufb = s_c / jnp.where(length > 0, length, 1.0)
     ax_hit = hit6[N_SPIRAL]
     fb = [jnp.where(ax_hit, x, y) for x, y in zip(fb_ax, (tfb, ufb, *pfb, *nfb))]
@@ -282,3 +328,48 @@ def cone_coverage_analytic(cone: Cone, p0, p1, r, tmin, tmax, k=4, end0=False, e
     valid = hit & ((hits > jnp.arange(k)) | (use_fb & (jnp.arange(k) == 0)))
     depth = jnp.where(use_fb, fb[0], jnp.min(jnp.where(hit_i, tau, jnp.inf)))
     return _pack(hit, hits, frac, depth, valid, vals, tmax)
+
+
+def _chord_points(cone: Cone, p0, w, length, r, u0, sa, v_off, big_r, par, s_c, k):
+    """k shading points spread along the part of the hair the cone's disc covers.
+
+    Why: a thin hair covers a narrow band across the disc and often no spiral ray hits it, so
+    the spiral placement shades it at one point, and one shadow ray per light then stands for
+    the whole covered stretch, which other hairs' shadows cross at the scale of the footprint.
+    Evenly spaced points along the covered stretch average those shadows as the reference's
+    many rays do.
+
+    In the disc frame (``cone_coverage_analytic``: u along the band, v across, axis at 0) the
+    band's line nearest the axis is v_n = clip(0, v_off - r, v_off + r); it crosses the disc over
+    |u| <= h = sqrt(R^2 - v_n^2), and the segment spans u in [u0, u0 + L sa]. The points sit at
+    the midpoints of k equal parts of the overlap (the segment point nearest the axis when
+    rounding leaves the overlap empty), mapped back to the segment parameter s = (u - u0) / sa,
+    and lifted onto the cylinder surface facing the apex (the visible side). End-on
+    (``par``): every point is the facing cap's centre, s = s_c.
+    Returns the ``[k]`` arrays (t, u, px, py, pz, nx, ny, nz) ``_pack`` takes.
+    """
+    o, d = cone.o, cone.d
+    v_n = jnp.clip(0.0, v_off - r, v_off + r)
+    h = jnp.sqrt(jnp.maximum((big_r - v_n) * (big_r + v_n), 0.0))
+    seg_lo, seg_hi = u0, u0 + jnp.where(par, 0.0, length * sa)
+    a, b = jnp.maximum(-h, seg_lo), jnp.minimum(h, seg_hi)
+    empty = a > b
+    mid = jnp.clip(0.0, seg_lo, seg_hi)
+    a, b = jnp.where(empty, mid, a), jnp.where(empty, mid, b)
+    frac = (jnp.arange(k, dtype=jnp.float32) + 0.5) / k
+    ui = a + frac * (b - a)  # [k]
+    s = jnp.where(par, s_c, jnp.clip((ui - u0) / jnp.where(par, 1.0, sa), 0.0, length))
+    c = tuple(p0[i] + s * w[i] for i in range(3))  # [k] points on the segment axis
+    e = tuple(o[i] - c[i] for i in range(3))  # towards the apex
+    ew = dot3(e, w)
+    n, n_len, _ = normalize3(tuple(e[i] - ew * w[i] for i in range(3)))
+    # end-on, or the apex on the segment's line: no side faces the apex, take the cap
+    good = ~par & (n_len > 1e-6 * jnp.abs(ew))
+    cap_n = jnp.where(dot3(d, w) >= 0, -1.0, 1.0)  # the cap facing the apex
+    n = tuple(jnp.where(good, n[i], cap_n * w[i]) for i in range(3))
+    rr = jnp.where(good, r, 0.0)
+    p = tuple(c[i] + rr * n[i] for i in range(3))
+    t = dot3(tuple(p[i] - o[i] for i in range(3)), d)
+    u = s / jnp.where(length > 0, length, 1.0)
+    return [t, u, *p, *n]
+

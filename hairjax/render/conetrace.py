@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from hairjax.camera import tile_cones
+from hairjax.render.mask import mask_visibility
 from hairjax.traverse.closest import HIT_BUFFER
 from hairjax.traverse.cone import cone_kernel, fragment_points
 from hairjax.traverse.pool import run_plain, run_pool
@@ -24,15 +25,18 @@ from hairjax.traverse.pool import run_plain, run_pool
 @functools.partial(
     jax.jit,
     static_argnames=("rate", "k", "at_nodes", "cutoff", "factor", "coverage", "coverage_rule",
-                     "q", "lanes", "refill_every", "plain", "nodes_per_step", "hit_buffer"),
+                     "q", "lanes", "refill_every", "plain", "nodes_per_step", "hit_buffer",
+                     "points", "composite"),
 )
 def cone_trace_pass(tree, prims, cam, px, py, seed, *, rate, k, at_nodes, cutoff, factor,
                     coverage, coverage_rule, q, lanes, refill_every, plain=False,
-                    nodes_per_step=4, hit_buffer=HIT_BUFFER):
+                    nodes_per_step=4, hit_buffer=HIT_BUFFER, points="spiral", composite="at"):
     """Fragments of the rate x rate sub-pixel cones of pixels ``px, py`` [P].
 
     ``seed`` is unused (cones are not jittered) and kept for the ray pass's call signature;
-    ``nodes_per_step``, ``hit_buffer``: see ``cone_kernel`` (speed knobs only).
+    ``nodes_per_step``, ``hit_buffer``: see ``cone_kernel`` (speed knobs only). ``points``:
+    ``cone_points``; ``composite`` "mask" adds ``frag_vis`` [S, K] (``mask_visibility``), which
+    the shading pass then uses in place of AT's visibility.
     Returns (S = P * rate^2, pixel-major) ``dirs`` [S, 3] (cone axes), ``frag_t`` /
     ``frag_prim`` / ``frag_weight`` [S, K], ``at``, ``points`` [S, K, Q, 3], ``point_ok``
     [S, K, Q], ``tests`` [S, 2], ``overflow`` [S], ``culled_full`` [S], plus ``frag_coverage`` [S, K] (f, 0 empty).
@@ -46,7 +50,7 @@ def cone_trace_pass(tree, prims, cam, px, py, seed, *, rate, k, at_nodes, cutoff
     kernel = cone_kernel(tree, prims, origins, axes, tan_half, k=k, at_nodes=at_nodes,
                          cutoff=cutoff, factor=factor, coverage=coverage,
                          coverage_rule=coverage_rule, q=q, nodes_per_step=nodes_per_step,
-                         hit_buffer=hit_buffer)
+                         hit_buffer=hit_buffer, points=points)
     if plain:
         res = run_plain(kernel, num, num)
     else:
@@ -55,10 +59,10 @@ def cone_trace_pass(tree, prims, cam, px, py, seed, *, rate, k, at_nodes, cutoff
     prim = jnp.maximum(res["frag_prim"], 0)
     points, point_ok = fragment_points(prims, origins, axes, tan_half, res["frag_t"],
                                        res["frag_prim"], coverage=coverage,
-                                       coverage_rule=coverage_rule, q=q)
+                                       coverage_rule=coverage_rule, q=q, points=points)
     tau = jax.vmap(jax.vmap(prims.tau))(prim)
     f = jnp.where(ok, res["frag_f"], 0.0)
-    return {
+    out = {
         "dirs": axes,
         "frag_t": res["frag_t"],
         "frag_prim": res["frag_prim"],
@@ -71,6 +75,11 @@ def cone_trace_pass(tree, prims, cam, px, py, seed, *, rate, k, at_nodes, cutoff
         "overflow": res["overflow"],
         "culled_full": res["culled_full"],
     }
+    if composite == "mask":
+        out["frag_vis"] = mask_visibility(prims, origins, axes, tan_half, res["frag_prim"])
+    elif composite != "at":
+        raise ValueError(f"composite must be 'at' or 'mask', not {composite!r}")
+    return out
 
 
 def cone_trace_fn(cfg, plain: bool = False):
@@ -80,4 +89,5 @@ def cone_trace_fn(cfg, plain: bool = False):
         cone_trace_pass, rate=r.rate, k=r.fragments, at_nodes=r.at_nodes, cutoff=r.cutoff,
         factor=r.cutoff_factor, coverage=r.coverage, coverage_rule=r.coverage_rule,
         q=r.shading_points, lanes=r.lanes, refill_every=r.refill_every, plain=plain,
+        points=r.cone_points, composite=r.composite,
     )

@@ -21,6 +21,7 @@ from hairjax.config import Config, load_hair
 from hairjax.hair import segments_of
 from hairjax.render import at as atmod
 from hairjax.render import compiled as compiled_passes
+from hairjax.render.mask import MASK_POINTS
 from hairjax.render.passes import Lights, shading_pass, transmittance_pass
 from hairjax.render.raytrace import ray_trace_pass
 from hairjax.render.shade import ordered_sum
@@ -121,11 +122,21 @@ def tile_pixels(cfg: Config, samples_per_pixel: int, points_per_fragment: int,
     per_sample = BYTES_PER_SAMPLE_BASE + (
         cfg.render.fragments * points_per_fragment * len(cfg.lights) * BYTES_PER_SHADOW_RAY
     )
+    if cfg.render.method == "cone" and cfg.render.composite == "mask":
+        per_sample += 8 * MASK_POINTS  # the mask walk's per-point transmittances and masks
     budget = cfg.render.memory_budget_mb * (1 << 20)
     samples = max(1, min(MAX_TILE_SAMPLES, budget // per_sample))
     total = cfg.image.width * cfg.image.height
     pixels = max(1, min(total, samples * devices // samples_per_pixel))
     return int(-(-pixels // align) * align)
+
+
+def fragment_visibility(frags):
+    """[S, K] visibility in front of each fragment: the coverage mask's (``frag_vis``, composite
+    "mask") or the AT curve's at the fragment's depth."""
+    if "frag_vis" in frags:
+        return frags["frag_vis"]
+    return jax.vmap(jax.vmap(atmod.at_visibility, in_axes=(None, 0)))(frags["at"], frags["frag_t"])
 
 
 def shadow_points(frags, min_weight):
@@ -140,7 +151,7 @@ def shadow_points(frags, min_weight):
     """
     if min_weight is None:
         return frags["point_ok"]
-    vis = jax.vmap(jax.vmap(atmod.at_visibility, in_axes=(None, 0)))(frags["at"], frags["frag_t"])
+    vis = fragment_visibility(frags)
     adds = frags["frag_weight"] * vis  # [S, K]
     return frags["point_ok"] & (adds > min_weight)[:, :, None]
 
@@ -165,7 +176,7 @@ def _volume_transmittance(volumes, prims, lights, frags):
 def _shade(prims, lights, frags, trans, background, *, shading, spp):
     rgb, alpha = shading_pass(prims, lights, shading, frags["dirs"], jnp.maximum(
         frags["frag_prim"], 0), frags["frag_weight"], frags["frag_t"], frags["at"],
-        frags["points"], frags["point_ok"], trans, background)
+        frags["points"], frags["point_ok"], trans, background, frags.get("frag_vis"))
     mean = lambda x: ordered_sum(x.reshape((-1, spp) + x.shape[1:]), axis=1) / spp
     return mean(rgb), mean(alpha)
 

@@ -103,11 +103,13 @@ def transmittance_pass(tree, prims, lights, points, point_prim, point_ok, *, thr
 
 
 def shading_pass(prims, lights, shading, view_dirs, frag_prim, frag_weight, frag_t, at_state,
-                 points, point_ok, trans, background):
+                 points, point_ok, trans, background, frag_vis=None):
     """Sample colours [S, 3] and alphas [S] from fragments and their points' transmittance.
 
     ``view_dirs`` [S, 3] unit sample directions (towards the scene), ``frag_weight`` [S, K]
     coverage x (1 - transparency) (0 for empty slots), ``shading`` a ShadingConfig.
+    ``frag_vis`` [S, K] (composite "mask"), if given, replaces the AT visibility of each
+    fragment, and the weights are scaled to sum to AT's alpha (``shade.composite``).
     """
     hair_color = shading.hair_color
 
@@ -128,11 +130,15 @@ def shading_pass(prims, lights, shading, view_dirs, frag_prim, frag_weight, frag
         return shademod.ordered_sum(cols * w[:, None], axis=0) / jnp.maximum(
             shademod.ordered_sum(w), 1.0)
 
-    def sample(view, prim, weight, t, at, pts, ok, tr):
+    def sample(view, prim, weight, t, at, pts, ok, tr, mvis):
         cols = jax.vmap(fragment_color, in_axes=(0, 0, 0, 0, None))(pts, ok, prim, tr, view)
-        vis = jax.vmap(lambda z: atmod.at_visibility(at, z))(t)
-        rgb = shademod.composite(cols, weight, vis, background, atmod.at_total(at))
+        if mvis is None:
+            vis = jax.vmap(lambda z: atmod.at_visibility(at, z))(t)
+        else:
+            vis = mvis
+        rgb = shademod.composite(cols, weight, vis, background, atmod.at_total(at),
+                                 normalize=mvis is not None)
         return rgb, 1.0 - atmod.at_total(at)
 
     return jax.vmap(sample)(view_dirs, frag_prim, frag_weight, frag_t, at_state, points, point_ok,
-                            trans)
+                            trans, frag_vis)

@@ -141,13 +141,22 @@ def shade_point(p, tangent, view_dir, base_color, light_dirs, light_radiance, sh
     return tuple(out)
 
 
-def composite(colors, alphas, vis, background, total_trans):
+def composite(colors, alphas, vis, background, total_trans, normalize=False):
     """Pixel colour ``[3]``: sum_f colour_f alpha_f vis_f + background * total_trans.
 
-    ``colors [F, 3]``; ``alphas [F]`` = coverage x (1 - transparency); ``vis [F]`` the AT
-    visibility at each fragment's depth; ``total_trans`` the AT's final transmittance.
+    ``colors [F, 3]``; ``alphas [F]`` = coverage x (1 - transparency); ``vis [F]`` the
+    visibility in front of each fragment; ``total_trans`` the AT's final transmittance.
+    ``normalize`` (static): scale the weights alpha_f vis_f to sum to 1 - total_trans. Why, for
+    the coverage mask's visibilities: they say who hides whom among the kept fragments, while
+    the total is the exact product over all fragments (those beyond the list too); scaling hands
+    the weight of the unlisted ones to the listed in proportion, so colour and alpha agree.
     """
     colors = jnp.asarray(colors, jnp.float32)
-    weight = (jnp.asarray(alphas, jnp.float32) * jnp.asarray(vis, jnp.float32))[:, None]
+    weight = jnp.asarray(alphas, jnp.float32) * jnp.asarray(vis, jnp.float32)
+    if normalize:
+        total = ordered_sum(weight)
+        want = 1.0 - jnp.asarray(total_trans, jnp.float32)
+        weight = jnp.where(total > 0, weight * (want / jnp.where(total > 0, total, 1.0)), weight)
+    weight = weight[:, None]
     return (ordered_sum(colors * weight, axis=0)
             + jnp.asarray(background, jnp.float32) * jnp.asarray(total_trans, jnp.float32))

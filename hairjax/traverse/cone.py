@@ -105,7 +105,8 @@ def node_cone_hit(tree, i, o, d, inv, tan_a, tmax):
     return jnp.where(is_obb, ohit, hit), jnp.where(is_obb, ot, t_enter)
 
 
-def prim_coverage(prims, ends, prim, o, d, tan_a, *, coverage, coverage_rule, q):
+def prim_coverage(prims, ends, prim, o, d, tan_a, *, coverage, coverage_rule, q,
+                  points="spiral"):
     """``ConeHit`` of the cone (apex o, axis d, tan_a) vs segment ``prim`` over [0, FAR]."""
     a, b = prims.p0[prim], prims.p1[prim]
     cone = Cone(o, d, tan_a, 0.0)
@@ -114,7 +115,7 @@ def prim_coverage(prims, ends, prim, o, d, tan_a, *, coverage, coverage_rule, q)
         return cone_coverage_rays5(cone, p0, p1, r, 0.0, FAR, k=q, paper_rule=coverage_rule)
     e = ends[prim]
     return cone_coverage_analytic(cone, p0, p1, r, 0.0, FAR, k=q, end0=(e & END0) != 0,
-                                  end1=(e & END1) != 0)
+                                  end1=(e & END1) != 0, points=points)
 
 
 def insert_sorted3(ts, ids, fs, t, prim, f, ok):
@@ -131,18 +132,21 @@ def insert_sorted3(ts, ids, fs, t, prim, f, ok):
     return put(ts, t), put(ids, prim), put(fs, f)
 
 
-def _check(cutoff, coverage, q):
+def _check(cutoff, coverage, q, points="spiral"):
     if cutoff not in ("paper", "exact"):
         raise ValueError(f"cutoff must be 'paper' or 'exact', not {cutoff!r}")
     if coverage not in ("rays5", "analytic"):
         raise ValueError(f"coverage must be 'rays5' or 'analytic', not {coverage!r}")
+    if points not in ("spiral", "chord") or (points == "chord" and coverage != "analytic"):
+        raise ValueError(f"points must be 'spiral', or 'chord' with analytic coverage, not "
+                         f"{points!r} with {coverage!r}")
     if q < 1:
         raise ValueError(f"shading points q must be >= 1, got {q}")
 
 
 def cone_kernel(tree, prims, origins, axes, tan_half, *, k=8, at_nodes=8, cutoff="paper",
                 factor=1.13, coverage="rays5", coverage_rule=True, q=4, nodes_per_step=4,
-                hit_buffer=HIT_BUFFER):
+                hit_buffer=HIT_BUFFER, points="spiral"):
     """Kernel (``pool.Kernel``) for the cones ``origins, axes`` [C, 3], ``tan_half`` [C].
 
     ``nodes_per_step`` (static): node tests per step before the step's one coverage evaluation
@@ -153,7 +157,7 @@ def cone_kernel(tree, prims, origins, axes, tan_half, *, k=8, at_nodes=8, cutoff
     list drops one), ``culled_full`` (exact cut-off: nodes entered beyond the k-th depth of a
     full list, culled unseen; see closest.py).
     """
-    _check(cutoff, coverage, q)
+    _check(cutoff, coverage, q, points)
     if nodes_per_step < 1:
         raise ValueError(f"nodes_per_step must be >= 1, got {nodes_per_step}")
     if hit_buffer < 0:
@@ -267,7 +271,7 @@ def cone_kernel(tree, prims, origins, axes, tan_half, *, k=8, at_nodes=8, cutoff
             node = jnp.where(active, jnp.where(box, i + 1, tree.skip[i]), node)
             box_tests = box_tests + active.astype(jnp.int32)
         ch = prim_coverage(prims, ends, p, o, d, lane.tan_a, coverage=coverage,
-                           coverage_rule=coverage_rule, q=q)
+                           coverage_rule=coverage_rule, q=q, points=points)
         tests = lane.tests + jnp.stack([box_tests, found.astype(jnp.int32)])
         return ConeLane(
             node=node,
@@ -335,7 +339,7 @@ def cone_kernel(tree, prims, origins, axes, tan_half, *, k=8, at_nodes=8, cutoff
 
 
 def fragment_points(prims, origins, axes, tan_half, frag_t, frag_prim, *, coverage,
-                    coverage_rule, q):
+                    coverage_rule, q, points="spiral"):
     """Shading points of the kept fragments: (points [C, k, q, 3], ok [C, k, q]).
 
     Recomputes each kept fragment's ``ConeHit`` (the same function the walk ran) and takes its
@@ -349,7 +353,7 @@ def fragment_points(prims, origins, axes, tan_half, frag_t, frag_prim, *, covera
         oo, dd = (o[0], o[1], o[2]), (d[0], d[1], d[2])
         keep = prim >= 0
         ch = prim_coverage(prims, ends, jnp.maximum(prim, 0), oo, dd, tan_a, coverage=coverage,
-                           coverage_rule=coverage_rule, q=q)
+                           coverage_rule=coverage_rule, q=q, points=points)
         ok = ch.valid & keep
         pts = jnp.stack([ch.px, ch.py, ch.pz], axis=-1)  # [q, 3]
         axis_pt = o + jnp.where(keep, t, 0.0) * d
@@ -362,3 +366,4 @@ def fragment_points(prims, origins, axes, tan_half, frag_t, frag_prim, *, covera
 
     per_cone = jax.vmap(one, in_axes=(None, None, None, 0, 0))
     return jax.vmap(per_cone)(origins, axes, tan_half, frag_t, frag_prim)
+
