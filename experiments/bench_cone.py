@@ -157,7 +157,8 @@ def main(argv=None) -> int:
                     help="config override for every run, e.g. render.memory_budget_mb=512")
     ap.add_argument("--progress", action="store_true", help="per-tile progress bars (stderr)")
     ap.add_argument("--bvh", default="hybrid", choices=("aabb", "hybrid"))
-    ap.add_argument("--tuned", default="cutoff=exact,fragments=32,at_nodes=16",
+    ap.add_argument("--tuned", default="cutoff=exact,fragments=32,at_nodes=16,composite=mask,"
+                    "shadow_min_weight=0.01",
                     help="render overrides of the extra analytic runs (beyond the paper)")
     ap.add_argument("--tuned-rates", default="", help="rates of the extra analytic runs, e.g. "
                     "1-3 (default: none)")
