@@ -288,3 +288,12 @@ def test_frag_vis_only_when_the_mask_composite_is_asked_for():
             assert ok.sum() > 100 and np.all((v >= 0) & (v <= 1))
             np.testing.assert_array_equal(v[ok[:, 0], 0], 1.0)  # nothing in front of the nearest
             assert v[ok].min() < 0.9
+
+
+def test_mask_composite_works_with_the_five_ray_coverage_too():
+    """The mask reads only the segment geometry, so it composites rays5 fragments as well; the
+    alpha is again AT's, bit for bit."""
+    at = e2e_render(method="cone", rate=2, coverage="rays5")
+    mask = e2e_render(method="cone", rate=2, coverage="rays5", composite="mask")
+    np.testing.assert_array_equal(at["alpha"], mask["alpha"])
+    assert np.isfinite(mask["image"]).all() and not np.array_equal(at["image"], mask["image"])
