@@ -23,6 +23,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 import jax
 
+from hairjax.bvh.treelets import SERIAL_CPU
+
 # 8 renders' worth of the three passes: enough for a rate sweep over one scene plus its
 # reference to stay compiled, few enough that the executables' memory maps (about 330 per pass
 # measured for the default config on XLA:CPU, freed when an executable is dropped) stay far
@@ -36,6 +38,16 @@ PASSES = ("trace", "transmittance", "shading")
 # and on the 2-core test box (under load) threads cost more (default config, 2 host devices:
 # 17-19 s CPU and 57-62 s wall vs 15-16 s CPU and 44-56 s wall sequentially).
 PARALLEL_COMPILE = False
+
+
+# The traversal passes compile without XLA:CPU's parallel task assigner (as the TRBVH rounds,
+# ``bvh.treelets.SERIAL_CPU``): each host device already has its core, and the assigner's
+# cross-thread splits of a loop step only add handoffs. Measured on straight.hair at 128x128,
+# 2 host devices, 3 alternating processes each (best of 3 renders per process), medians of the
+# three passes' wall / CPU seconds: ray 4x4 13.51 / 25.6 -> 12.11 / 22.6, cone 2x2 analytic
+# 7.16 / 13.7 -> 7.05 / 12.3. With the shading pass serial too, its time rose (0.40 -> 0.55 s),
+# so it keeps the default.
+SERIAL_PASSES = ("trace", "transmittance")
 
 
 def pass_key(fn):
@@ -130,9 +142,12 @@ class PassCache:
         out, todo = {}, {}
         pool = ThreadPoolExecutor(len(PASSES)) if parallel else None
 
-        def timed_compile(lowered):
+        cpu = all(getattr(d, "platform", jax.default_backend()) == "cpu" for d in dev)
+
+        def timed_compile(lowered, name):
             t0 = time.perf_counter()
-            return lowered.compile(), time.perf_counter() - t0
+            opts = SERIAL_CPU if cpu and name in SERIAL_PASSES else None
+            return lowered.compile(compiler_options=opts), time.perf_counter() - t0
 
         def step(name, fn, fkey, inputs):
             key = (name, fkey, dev, signature(inputs))
@@ -143,8 +158,8 @@ class PassCache:
             t0 = time.perf_counter()
             lowered = jax.jit(fn).lower(*inputs)
             self._stats[name]["lower_s"] += time.perf_counter() - t0
-            todo[name] = key, (pool.submit(timed_compile, lowered) if pool else
-                               timed_compile(lowered))
+            todo[name] = key, (pool.submit(timed_compile, lowered, name) if pool else
+                               timed_compile(lowered, name))
             return lowered.out_info
 
         try:
