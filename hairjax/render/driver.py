@@ -141,7 +141,8 @@ def fragment_visibility(frags):
 
 def shadow_points(frags, min_weight):
     """Points [S, K, Q] that need shadow rays: real ones whose fragment adds more than
-    ``min_weight`` to its pixel (coverage x (1 - transparency) x the AT visibility in front).
+    ``min_weight`` to its pixel (coverage x (1 - transparency) x the visibility in front,
+    ``fragment_visibility``).
 
     Why this is exact at 0: shading multiplies a fragment's colour by exactly that product, so a
     hidden fragment (behind an opaque one, where the visibility is exactly 0) contributes 0

@@ -7,7 +7,8 @@ points per fragment (Q = 1 for a ray, 3-4 stored points for a cone). The passes:
 * transmittance: one shadow ray per valid shading point and light, compacted into one queue and
   run through the lane pool (``shadow_kernel``);
 * shading: Phong with the hair tangent at each point, averaged over the fragment's points, then
-  composited with the visibility the AT structure gives at the fragment's depth.
+  composited with the visibility the AT structure gives at the fragment's depth (or, for the
+  cone's composite "mask", the coverage mask's, ``render.mask``).
 """
 
 from __future__ import annotations
