@@ -18,7 +18,7 @@ from hairjax.geometry.cone import Cone
 from hairjax.geometry.coverage import disc_frame
 from hairjax.geometry.cylinder import dot3
 from hairjax.geometry.obb import onb
-from hairjax.traverse.cone import END0, END1, strand_ends
+from hairjax.traverse.cone import segment_of, strand_ends
 
 # Points of the coverage mask. Measured with a prototype of this composite (straight.hair,
 # 128x128, cone 2x2 against the 16x16 reference): 32 points gave RMS 1.52%, 64 gave 1.50% for
@@ -80,10 +80,8 @@ def mask_visibility(prims, origins, axes, tan_half, frag_prim):
             trans, vis = carry
             prim = prims_k[j]
             pk = jnp.maximum(prim, 0)
-            a, b = prims.p0[pk], prims.p1[pk]
-            e = ends[pk]
-            cov = disc_mask(cone, (a[0], a[1], a[2]), (b[0], b[1], b[2]), prims.radius[pk],
-                            offsets, (e & END0) != 0, (e & END1) != 0) & (prim >= 0)
+            p0, p1, r, end0, end1 = segment_of(prims, ends, pk)
+            cov = disc_mask(cone, p0, p1, r, offsets, end0, end1) & (prim >= 0)
             n = jnp.sum(cov.astype(jnp.float32))
             seen = jnp.where(n > 0, jnp.sum(jnp.where(cov, trans, 0.0)) / jnp.maximum(n, 1.0),
                              jnp.mean(trans))

@@ -105,17 +105,26 @@ def node_cone_hit(tree, i, o, d, inv, tan_a, tmax):
     return jnp.where(is_obb, ohit, hit), jnp.where(is_obb, ot, t_enter)
 
 
+def segment_of(prims, ends, prim):
+    """``(p0, p1, r, end0, end1)`` of segment ``prim`` as the coverage functions take them
+    (3-tuples, radius, strand-end bools); ``ends`` None (rays5 reads none): both False."""
+    a, b = prims.p0[prim], prims.p1[prim]
+    p0, p1, r = (a[0], a[1], a[2]), (b[0], b[1], b[2]), prims.radius[prim]
+    if ends is None:
+        return p0, p1, r, False, False
+    e = ends[prim]
+    return p0, p1, r, (e & END0) != 0, (e & END1) != 0
+
+
 def prim_coverage(prims, ends, prim, o, d, tan_a, *, coverage, coverage_rule, q,
                   points="spiral"):
     """``ConeHit`` of the cone (apex o, axis d, tan_a) vs segment ``prim`` over [0, FAR]."""
-    a, b = prims.p0[prim], prims.p1[prim]
     cone = Cone(o, d, tan_a, 0.0)
-    p0, p1, r = (a[0], a[1], a[2]), (b[0], b[1], b[2]), prims.radius[prim]
+    p0, p1, r, end0, end1 = segment_of(prims, ends if coverage == "analytic" else None, prim)
     if coverage == "rays5":
         return cone_coverage_rays5(cone, p0, p1, r, 0.0, FAR, k=q, paper_rule=coverage_rule)
-    e = ends[prim]
-    return cone_coverage_analytic(cone, p0, p1, r, 0.0, FAR, k=q, end0=(e & END0) != 0,
-                                  end1=(e & END1) != 0, points=points)
+    return cone_coverage_analytic(cone, p0, p1, r, 0.0, FAR, k=q, end0=end0, end1=end1,
+                                  points=points)
 
 
 def insert_sorted3(ts, ids, fs, t, prim, f, ok):
