@@ -929,9 +929,11 @@ def oracle_truth(o, d, p0, p1, r, tmin, tmax, band_c):
     return out
 
 
-def check_k_nearest(prims, ts, truth, tol, must=()):
+def check_k_nearest(prims, ts, truth, tol, must=(), opaque=()):
     """Problems of one k-list (kernel) vs the truth: (problems, abs errors, errors / their
-    tolerance, undecidable count)."""
+    tolerance, undecidable count). ``opaque``: the segments of transparency 0; the walk culls
+    behind the nearest one it hits (``closest_kernel``'s opaque cut), so a certain hit beyond
+    the nearest certain opaque hit need not be kept."""
     probs, errs, rels = [], [], []
     n = int((prims >= 0).sum())
     amb = 0
@@ -967,8 +969,14 @@ def check_k_nearest(prims, ts, truth, tol, must=()):
             amb += 1
     t_last = float(ts[n - 1]) if n == len(prims) else math.inf
     got = set(prims[:n].tolist())
+    # Required: the nearest certain opaque hit and every hit clearly in front of it (a hit
+    # within tolerance of it may lie, in float32, just behind it and be culled).
+    opaque = set(opaque)
+    front = min(((tc, c) for c, tc in certain.items() if c in opaque), default=(math.inf, -1))
+    t_cut = front[0] - tol_of(front[1], front[0]) if front[1] >= 0 else math.inf
     for c, tc in certain.items():
-        if c not in got and tc < t_last - tol_of(c, tc):
+        visible = c == front[1] or tc + tol_of(c, tc) < t_cut
+        if c not in got and tc < t_last - tol_of(c, tc) and visible:
             probs.append(f"missed prim {c} at t={tc:.9g} (k-th kept t = {t_last:.9g})")
     amb += sum(1 for p in truth.possible if p not in certain and p not in got)
     return probs, errs, rels, amb
@@ -1116,13 +1124,14 @@ def measure_closest(name, variant):
                               jnp.asarray(g.d)))
     truth = truth_primary(name)
     tol = _tol(case, g.size)
+    opaque = np.flatnonzero(g.tau <= 0).tolist()
     probs, errs, rels, amb, at_errs, trel = [], [0.0], [0.0], 0, [0.0], [0.0]
     must = {}
     for i, p in g.must_hit:
         must.setdefault(i, []).append(p)
     for i in range(R):
         pr, er, rl, am = check_k_nearest(res["frag_prim"][i], res["frag_t"][i], truth[i], tol,
-                                         must.get(i, ()))
+                                         must.get(i, ()), opaque)
         probs += [f"ray {i}: {p}" for p in pr]
         errs += er
         rels += rl

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from curtains import curtain_rays, curtain_segments
 
 from hairjax.bvh import build, hybrid, layout
 from hairjax.traverse.closest import closest_kernel
@@ -27,26 +28,15 @@ LAYERS, STRANDS, SEGS, R, K = 24, 12, 4, 96, 4
 def scene():
     """Curtains of x-aligned strands at y = 0..1, rays and cones from y = -3 through them."""
     rng = np.random.default_rng(3)
-    y = np.repeat(np.linspace(0.0, 1.0, LAYERS), STRANDS)
-    z = rng.random(LAYERS * STRANDS)
-    x0 = np.linspace(0.0, 1.0, SEGS + 1)
-    p0 = np.stack([np.broadcast_to(x0[:-1], (y.size, SEGS)),
-                   np.repeat(y[:, None], SEGS, 1), np.repeat(z[:, None], SEGS, 1)], -1)
-    p0 = p0.reshape(-1, 3)
-    p1 = p0 + np.array([1.0 / SEGS, 0.0, 0.0]) + 0.01 * rng.normal(size=p0.shape)
-    e = p0.shape[0]
-    r = rng.uniform(0.02, 0.04, e)
-    tau = rng.uniform(0.2, 0.95, e)
+    p0, p1, r = curtain_segments(rng, LAYERS, STRANDS, SEGS)
+    tau = rng.uniform(0.2, 0.95, p0.shape[0])
     p0, p1, r, tau = (a.astype(np.float32) for a in (p0, p1, r, tau))
     lo = np.minimum(p0, p1) - r[:, None]
     hi = np.maximum(p0, p1) + r[:, None]
     bvh = build.build(lo, hi, 0.5 * (p0 + p1))
     tree = layout.thread(bvh, hybrid.hybrid_leaves(bvh.perm, p0, p1, r))
     prims = Prims(jnp.asarray(p0), jnp.asarray(p1), jnp.asarray(r), jnp.asarray(tau), None)
-    o = np.column_stack([rng.uniform(0.1, 0.9, R), np.full(R, -3.0), rng.uniform(0.1, 0.9, R)])
-    target = np.column_stack([rng.uniform(0.1, 0.9, R), np.full(R, 1.5), rng.uniform(0.1, 0.9, R)])
-    d = target - o
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o, d = curtain_rays(rng, R)
     tan = rng.uniform(0.001, 0.01, R)
     return tree, prims, (jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32),
                          jnp.asarray(tan, jnp.float32))

@@ -15,13 +15,14 @@ from hairjax.traverse.pool import run_plain, run_pool
 @functools.partial(
     jax.jit,
     static_argnames=("rate", "k", "at_nodes", "cutoff", "factor", "lanes", "refill_every",
-                     "plain", "hit_buffer"),
+                     "plain", "hit_buffer", "opaque_cut"),
 )
 def ray_trace_pass(tree, prims, cam, px, py, seed, *, rate, k, at_nodes, cutoff, factor, lanes,
-                   refill_every, plain=False, hit_buffer=HIT_BUFFER):
+                   refill_every, plain=False, hit_buffer=HIT_BUFFER, opaque_cut=True):
     """Fragments of the rate x rate jittered rays of pixels ``px, py`` [P].
 
-    ``hit_buffer``: see ``closest_kernel`` (a speed knob only; 0 is the unbuffered reference).
+    ``hit_buffer``, ``opaque_cut``: see ``closest_kernel`` (speed knobs that leave the image as
+    it is; 0 and False are the references the tests compare them with).
 
     Returns a dict of per-sample arrays (S = P * rate^2 samples, pixel-major): ``dirs`` [S, 3],
     ``frag_t``/``frag_prim``/``frag_weight`` [S, K], ``at`` state, ``points`` [S, K, 1, 3],
@@ -32,7 +33,7 @@ def ray_trace_pass(tree, prims, cam, px, py, seed, *, rate, k, at_nodes, cutoff,
     num = dirs.shape[0]
     origins = jnp.broadcast_to(origin[None, :], (num, 3))
     kernel = closest_kernel(tree, prims, origins, dirs, k=k, at_nodes=at_nodes, cutoff=cutoff,
-                            factor=factor, hit_buffer=hit_buffer)
+                            factor=factor, hit_buffer=hit_buffer, opaque_cut=opaque_cut)
     if plain:
         res = run_plain(kernel, num, num)
     else:

@@ -8,6 +8,15 @@ distance exceeds the lane's cut-off ``tcut``:
 * ``cutoff = "exact"``: tcut = the k-th closest distance once k hits are held; never culls one
   of the k closest, so the kept list is exact.
 
+Opaque hits (transparency 0; ``Prims.opacity``) also cut: tcut = min(tcut, t_hit) under either
+rule. Behind an opaque hit AT's visibility is exactly 0 (a product with tau = 0), so a fragment
+there gets weight 0 whatever else the list holds: the image is unchanged, bit for bit where all
+hair is opaque (tests/test_opaque_cut.py), and a node whose entry equals t_hit is still visited,
+so hits tied with it are kept. For opaque hair this is a closest-hit walk, the ray query a peer
+renderer makes (Mitsuba, Embree): on straight.hair at 256x256 it visits ~56 nodes per ray
+instead of the paper rule's ~203 (``experiments/bench_peer.py``). Hair with no opaque segment
+compiles without it.
+
 Nothing is lost silently. ``overflow`` counts hits that found the k-list full (they reached AT,
 and one fragment fell off the list). ``culled_full`` counts, for the exact rule, nodes whose box
 the ray does enter but beyond the k-th distance: they may hold hits that neither the list nor
@@ -77,11 +86,13 @@ def insert_sorted(ts, ids, t, prim, ok):
 
 
 def closest_kernel(tree, prims, origins, dirs, *, k=8, at_nodes=8, cutoff="paper", factor=1.13,
-                   hit_buffer=HIT_BUFFER):
+                   hit_buffer=HIT_BUFFER, opaque_cut=True):
     """Kernel (``pool.Kernel``) for the rays ``origins, dirs`` [R, 3].
 
     ``hit_buffer`` (static): hits buffered per lane before AT sees them (module docstring);
     0 inserts every hit in its step (the reference). Any value gives the same result.
+    ``opaque_cut`` (static): cull behind the nearest opaque hit found (module docstring); False
+    is the reference the tests compare it with. Off by itself where no segment is opaque.
     """
     num_nodes = tree.num_nodes
     if cutoff not in ("paper", "exact"):
@@ -89,6 +100,7 @@ def closest_kernel(tree, prims, origins, dirs, *, k=8, at_nodes=8, cutoff="paper
     if hit_buffer < 0:
         raise ValueError(f"hit_buffer must be >= 0, got {hit_buffer}")
     nbuf = int(hit_buffer)
+    opaque_cut = bool(opaque_cut) and prims.opacity != "never"
     # The exact rule's cut-off is the k-th distance: its list stays current in the step.
     list_in_step = nbuf == 0 or cutoff == "exact"
 
@@ -155,10 +167,13 @@ def closest_kernel(tree, prims, origins, dirs, *, k=8, at_nodes=8, cutoff="paper
             buf_t = jnp.where(put, t, buf_t)
             buf_prim = jnp.where(put, p, buf_prim)
             buf_n = buf_n + hit.astype(jnp.int32)
+        # ``tcut`` (carried): the paper rule's distance, or for the exact rule the opaque cut
+        # alone; the exact rule's k-th distance ``kcut`` is read from the list each step.
+        tcut = lane.tcut
         if cutoff == "paper":
-            tcut = jnp.where(hit, jnp.minimum(lane.tcut, factor * t), lane.tcut)
-        else:
-            tcut = jnp.where(fp[k - 1] >= 0, ft[k - 1], lane.tcut)
+            tcut = jnp.where(hit, jnp.minimum(tcut, factor * t), tcut)
+        if opaque_cut:
+            tcut = jnp.where(hit & prims.is_opaque(p), jnp.minimum(tcut, t), tcut)
 
         active = lane.node < num_nodes
         i = jnp.minimum(lane.node, num_nodes - 1)
@@ -169,10 +184,13 @@ def closest_kernel(tree, prims, origins, dirs, *, k=8, at_nodes=8, cutoff="paper
             box = box & active
             culled_full = lane.culled_full
         else:
+            full = fp[k - 1] >= 0
+            kcut = jnp.where(full, ft[k - 1], FAR)
             entered, t_enter = node_box_hit(tree, i, o, d, safe_inv3(d), FAR)
             entered = entered & active
-            box = entered & (t_enter <= tcut)
-            cut = entered & ~box & (fp[k - 1] >= 0)
+            box = entered & (t_enter <= jnp.minimum(kcut, tcut))
+            # Only what the k-th distance culls counts: behind an opaque hit nothing is visible.
+            cut = entered & ~box & full & (t_enter <= tcut)
             culled_full = lane.culled_full + cut.astype(jnp.int32)
         prim = tree.prim[i]
         test = box & (prim >= 0)

@@ -18,7 +18,7 @@ from hairjax.hair import Segments
 @functools.partial(
     jax.tree_util.register_dataclass,
     data_fields=["p0", "p1", "radius", "transparency", "colors", "ends"],
-    meta_fields=["default_transparency", "default_color"],
+    meta_fields=["default_transparency", "default_color", "may_be_opaque"],
 )
 @dataclasses.dataclass(frozen=True)
 class Prims:
@@ -35,6 +35,9 @@ class Prims:
     # cone tracer's analytic coverage reads them (``hairjax.traverse.cone.strand_ends`` derives
     # them from segment adjacency when absent).
     ends: jax.Array | None = None
+    # False only where ``transparency`` is known to hold no 0 (checked on the host when the arrays
+    # are made): then no traversal looks for opaque hits (``opacity``). True is always safe.
+    may_be_opaque: bool = True
 
     @classmethod
     def from_segments(cls, seg: Segments, with_ends: bool = False) -> Prims:
@@ -49,6 +52,7 @@ class Prims:
             default_transparency=float(seg.default_transparency),
             default_color=tuple(float(c) for c in seg.default_color),
             ends=ends,
+            may_be_opaque=seg.transparency is None or bool(np.any(seg.transparency <= 0)),
         )
 
     def tau(self, prim):
@@ -56,6 +60,24 @@ class Prims:
         if self.transparency is None:
             return jnp.float32(self.default_transparency)
         return self.transparency[prim]
+
+    @property
+    def opacity(self) -> str:
+        """"never", "always" or "per-segment": which segments may be opaque (transparency 0).
+
+        Static, so that a kernel for hair without opaque segments does no work for them, and one
+        for all-opaque hair (the peer comparison's) needs no per-hit lookup.
+        """
+        if self.transparency is None:
+            return "always" if self.default_transparency <= 0 else "never"
+        return "per-segment" if self.may_be_opaque else "never"
+
+    def is_opaque(self, prim):
+        """True where a crossing of segment ``prim`` lets no light through (tau <= 0)."""
+        kind = self.opacity
+        if kind == "per-segment":
+            return self.transparency[prim] <= 0
+        return jnp.bool_(kind == "always")
 
     def color(self, prim):
         if self.colors is None:
