@@ -13,12 +13,11 @@ every output (lists, AT states, counters) is bit-identical to the first buffer s
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _timing import round_robin
 
 from hairjax.config import load_config
 from hairjax.render.conetrace import cone_trace_pass
@@ -61,18 +60,13 @@ def main(argv=None):
                 same = jax.tree_util.tree_all(
                     jax.tree_util.tree_map(np.array_equal, first[c], out))
                 print(f"{c} B={b}: bit-identical to B={args.buffers[0]}: {same}", flush=True)
-            runs[(c, b)] = (exe, [], [])
-    for _ in range(args.repeat):
-        for exe, wall, cpu in runs.values():
-            t0, c0 = time.perf_counter(), time.process_time()
-            jax.block_until_ready(exe(*call))
-            wall.append(time.perf_counter() - t0)
-            cpu.append(time.process_time() - c0)
+            runs[(c, b)] = exe
+    times = round_robin(runs, call, args.repeat)
     print(f"{args.method}, {n}x{n}, median of {args.repeat}; ratio = B={args.buffers[0]} / B")
     for c in args.cutoffs:
-        base = [statistics.median(x) for x in runs[(c, args.buffers[0])][1:]]
+        base = times[(c, args.buffers[0])]
         for b in args.buffers:
-            wall, cpu = (statistics.median(x) for x in runs[(c, b)][1:])
+            wall, cpu = times[(c, b)]
             print(f"{c:5s} B={b:3d}: wall {wall:7.3f} s ({base[0] / wall:4.2f}x, "
                   f"{n * n / wall / 1e3:6.1f}k/s)  cpu {cpu:7.3f} s ({base[1] / cpu:4.2f}x)")
 
