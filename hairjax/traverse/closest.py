@@ -13,9 +13,9 @@ rule. Behind an opaque hit AT's visibility is exactly 0 (a product with tau = 0)
 there gets weight 0 whatever else the list holds: the image is unchanged, bit for bit where all
 hair is opaque (tests/test_opaque_cut.py), and a node whose entry equals t_hit is still visited,
 so hits tied with it are kept. For opaque hair this is a closest-hit walk, the ray query a peer
-renderer makes (Mitsuba, Embree): on straight.hair at 256x256 it visits ~56 nodes per ray
-instead of the paper rule's ~203 (``experiments/bench_peer.py``). Hair with no opaque segment
-compiles without it.
+renderer makes (Mitsuba, Embree): on opaque straight.hair at 256x256 it visits ~56 nodes per
+ray instead of the paper rule's ~203 (``experiments/bench_opaque_cut.py``). Hair with no opaque
+segment compiles without it.
 
 Nothing is lost silently. ``overflow`` counts hits that found the k-list full (they reached AT,
 and one fragment fell off the list). ``culled_full`` counts, for the exact rule, nodes whose box
