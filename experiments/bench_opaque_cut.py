@@ -16,20 +16,18 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from _timing import round_robin
 
 from hairjax.config import load_config
-from hairjax.render import at as atmod
-from hairjax.render.driver import prepare
+from hairjax.render.driver import fragment_visibility, prepare
 from hairjax.render.raytrace import ray_trace_pass
 
 
 def shaded(out):
     """(alpha [S], weight x visibility [S, K]): the trace outputs the shading pass reads."""
-    vis = jax.vmap(jax.vmap(atmod.at_visibility, (None, 0)))(out["at"], out["frag_t"])
+    vis = fragment_visibility(out)
     return np.asarray(1.0 - out["at"].trans[:, -1]), np.asarray(out["frag_weight"] * vis)
 
 

@@ -19,9 +19,11 @@ import pytest
 from curtains import curtain_rays, curtain_segments
 
 from hairjax.bvh import build, hybrid, layout
+from hairjax.config import config_from_dict
 from hairjax.hair import Segments
 from hairjax.oracle import all_hits_np
-from hairjax.render import at as atmod
+from hairjax.render import driver, raytrace
+from hairjax.render.driver import fragment_visibility
 from hairjax.traverse.closest import closest_kernel
 from hairjax.traverse.pool import run_pool
 from hairjax.traverse.prims import Prims
@@ -71,8 +73,8 @@ def walk(opacity, cutoff, cut, variant="hybrid"):
 
 def weights(res, prims):
     """[R, K] weight x AT visibility of each kept fragment, and [R] alpha (as the shading reads)."""
-    vis = jax.vmap(jax.vmap(atmod.at_visibility, (None, 0)))(
-        jax.tree_util.tree_map(jnp.asarray, res["at"]), jnp.asarray(res["frag_t"]))
+    vis = fragment_visibility({"at": jax.tree_util.tree_map(jnp.asarray, res["at"]),
+                               "frag_t": jnp.asarray(res["frag_t"])})
     prim = np.maximum(res["frag_prim"], 0)
     tau = np.asarray(jax.vmap(jax.vmap(prims.tau))(jnp.asarray(prim)))
     w = np.where(res["frag_prim"] >= 0, (1.0 - tau) * np.asarray(vis), 0.0)
@@ -160,9 +162,6 @@ def test_opacity_kinds_come_from_the_data():
 
 def test_rendered_opaque_image_is_bit_identical_with_and_without_the_cut(monkeypatch):
     """End to end (trace, shadow rays, shading) on a procedural groom made opaque."""
-    from hairjax.config import config_from_dict
-    from hairjax.render import driver, raytrace
-
     cfg = config_from_dict({
         "name": "tiny", "scene": {"procedural": "straight", "scale": 0.02},
         "image": {"width": 20, "height": 20},
