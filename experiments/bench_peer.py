@@ -291,7 +291,9 @@ def main(argv=None) -> int:
     ap.add_argument("--iou-spp", type=int, default=256, help="Mitsuba spp of the geometry "
                     "check's reference alpha (256)")
     ap.add_argument("--iou-cone", nargs="*", choices=("rays5", "analytic"), help="cone coverage "
-                    "modes in the geometry check (rays5 analytic; quick rays5)")
+                    "modes in the geometry check (rays5 analytic). At --quick's 32x32 a cone is far "
+                    "wider than a hair, so rays5 under the paper's coverage rule (a hair on at most "
+                    "1 of the 5 rays is dropped) misses most of the hair: analytic is the check")
     ap.add_argument("--ref-rate", type=int, help="hairjax stochastic reference rate actually "
                     "rendered (16 = measured; less: the 16x16 time is estimated; default 4, "
                     "quick 16)")
@@ -309,7 +311,7 @@ def main(argv=None) -> int:
     args.iou_size = args.iou_size or (args.size if q else 512)
     args.iou_rate = args.iou_rate or (args.ref_rate if q else 4)
     if args.iou_cone is None:
-        args.iou_cone = ["rays5"] if q else ["rays5", "analytic"]
+        args.iou_cone = ["rays5", "analytic"]
     try:
         mi, dr = peer.import_mitsuba()
         if any(v.startswith("llvm") for v in args.variants) and not peer.find_libllvm() \
