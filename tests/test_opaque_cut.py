@@ -45,7 +45,8 @@ def tree(variant):
     p0, p1, r, _, _ = scene()
     bvh = build.build(np.minimum(p0, p1) - r[:, None], np.maximum(p0, p1) + r[:, None],
                       0.5 * (p0 + p1))
-    return layout.thread(bvh, hybrid.hybrid_leaves(bvh.perm, p0, p1, r) if variant else None)
+    obb = hybrid.hybrid_leaves(bvh.perm, p0, p1, r) if variant == "hybrid" else None
+    return layout.thread(bvh, obb)
 
 
 def prims_of(opacity):
