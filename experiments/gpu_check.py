@@ -37,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def jobs(quick: bool):
-    """(name, config path, --set overrides, paper row, paper seconds or None), in run order."""
+    """(name, config path, --set overrides, the paper's seconds or None), in run order."""
     size = 32 if quick else 1024
     real = "configs/scenes/straight.toml" if quick else "configs/scenes/straight_real.toml"
     extra = ["scene.scale=0.02"] if quick else []
@@ -112,7 +112,7 @@ def main(argv=None) -> int:
         rows.append(r)
         print(json.dumps(r), flush=True)
         write(args.out, rows, notes, device)
-    best = min((r for r in rows), key=lambda r: r["steady_s"])["lanes"]
+    best = min(rows, key=lambda r: r["steady_s"])["lanes"]
     notes.append(f"lanes {best} was the fastest on the first job and serves the others")
     r4 = run_job(*ray4[:3], best)
     rows.append(r4)
