@@ -144,6 +144,21 @@ def test_shadow_transmittance_matches_oracle(variant):
             assert got < 0.05
 
 
+def test_shadow_walk_is_the_same_for_aabb_and_hybrid_leaves():
+    # The any-hit walk tests a leaf's cylinder, never its box (anyhit's docstring): trees of one
+    # topology that differ only in their leaf boxes walk alike, counters included.
+    trees, prims, _, o, d = scene()
+    tmax = jnp.full((R,), 4.0, jnp.float32)
+    skip = jnp.asarray((np.arange(R) % E).astype(np.int32))
+    res = {v: jax.tree_util.tree_map(np.asarray, jax.jit(lambda t=t: run(shadow_kernel(
+        t, prims, jnp.asarray(o), jnp.asarray(d), tmax, skip, threshold=1e-30)))())
+        for v, t in trees.items()}
+    np.testing.assert_array_equal(res["hybrid"]["trans"], res["aabb"]["trans"])
+    np.testing.assert_array_equal(res["hybrid"]["tests"], res["aabb"]["tests"])
+    assert (res["aabb"]["trans"] < 1).sum() > R // 4  # most rays cross some hair
+    assert (res["aabb"]["tests"][:, 1] > 0).sum() > R // 2  # and reach leaves
+
+
 def test_pool_with_fewer_items_than_capacity_leaves_zeros():
     trees, prims, _, o, d = scene()
     kern = closest_kernel(trees["aabb"], prims, jnp.asarray(o), jnp.asarray(d), k=K)

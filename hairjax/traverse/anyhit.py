@@ -3,6 +3,16 @@
 Separate from the closest-k walk (as pbrt keeps Intersect and IntersectP): no list, no cut-off
 updates, and it stops as soon as the transmittance falls below ``threshold`` (the light is then
 treated as blocked: the returned value is that last, small transmittance).
+
+A leaf's box is not tested: its cylinder is. In the threaded walk a leaf's next node is i + 1
+whether its box is hit or not, so a leaf's box only decides whether to run the cylinder test,
+and under vmap every lane runs that test on every step anyway. A shadow ray has no cut-off, and
+a box holds its cylinder, so gating by the box changes no hit: it only cost the step a box test
+(for a hybrid OBB leaf, a frame built and a ray transformed; measured on opaque straight.hair,
+cone 2x2 at 128x128, the hybrid's transmittance pass took 1.5x the AABB tree's). Internal nodes
+keep their AABB test. So the walk, and its result, are the same for an AABB and a hybrid tree
+of the same topology (tests/test_traverse.py); the hybrid's OBBs serve the closest-k walks,
+where a leaf box compares its entry with the cut-off.
 """
 
 from __future__ import annotations
@@ -13,7 +23,7 @@ import jax
 import jax.numpy as jnp
 
 from hairjax.geometry.aabb import safe_inv3
-from hairjax.traverse.prims import node_box_hit, prim_hit
+from hairjax.traverse.prims import node_aabb_hit, prim_hit
 
 
 class ShadowLane(NamedTuple):
@@ -23,7 +33,7 @@ class ShadowLane(NamedTuple):
     tmax: jax.Array  # float32 distance to the light (FAR for a directional light)
     skip_prim: jax.Array  # int32 segment the ray leaves (excluded: no self-shadowing acne)
     trans: jax.Array  # float32 transmittance so far
-    tests: jax.Array  # [2] int32 (node box tests, primitive tests)
+    tests: jax.Array  # [2] int32 (nodes visited, cylinder tests: leaves visited, origin excluded)
 
 
 def shadow_kernel(tree, prims, origins, dirs, tmaxs, skip_prims, *, threshold=0.05):
@@ -54,15 +64,14 @@ def shadow_kernel(tree, prims, origins, dirs, tmaxs, skip_prims, *, threshold=0.
         i = jnp.minimum(lane.node, num_nodes - 1)
         o = (lane.o[0], lane.o[1], lane.o[2])
         d = (lane.d[0], lane.d[1], lane.d[2])
-        box, _ = node_box_hit(tree, i, o, d, safe_inv3(d), lane.tmax)
-        box = box & active
+        box, _ = node_aabb_hit(tree, i, o, safe_inv3(d), lane.tmax)  # read by internal nodes
         prim = tree.prim[i]
-        test = box & (prim >= 0) & (prim != lane.skip_prim)
+        test = active & (prim >= 0) & (prim != lane.skip_prim)
         p = jnp.maximum(prim, 0)
         hit, _ = prim_hit(prims, p, o, d, 0.0, lane.tmax)
         hit = hit & test
         trans = jnp.where(hit, lane.trans * prims.tau(p), lane.trans)
-        nxt = jnp.where(box, i + 1, tree.skip[i])
+        nxt = jnp.where(box, i + 1, tree.skip[i])  # for a leaf both are i + 1
         nxt = jnp.where(trans < threshold, num_nodes, nxt)
         tests = lane.tests + jnp.stack([active, test]).astype(jnp.int32)
         return lane._replace(node=jnp.where(active, nxt, lane.node), trans=trans, tests=tests)

@@ -134,14 +134,19 @@ def leaf_obb(tree, i):
     return segment_frame(a, b), tree.seg_radius[p], segment_length(a, b), tree.is_obb[i]
 
 
+def node_aabb_hit(tree, i, o, inv, tmax):
+    """The AABB test of node ``i`` (every node has one, an OBB leaf too): (hit, t_enter)."""
+    lo, hi = tree.lo[i], tree.hi[i]
+    return ray_aabb(o, inv, (lo[0], lo[1], lo[2]), (hi[0], hi[1], hi[2]), 0.0, tmax)
+
+
 def node_box_hit(tree, i, o, d, inv, tmax):
     """Box test of node ``i`` for a ray: its AABB, or its OBB for a hybrid OBB leaf.
 
     Returns (hit, t_enter). For a hybrid tree both tests are evaluated and one is selected
     (under vmap a branch would run both anyway).
     """
-    lo, hi = tree.lo[i], tree.hi[i]
-    hit, t_enter = ray_aabb(o, inv, (lo[0], lo[1], lo[2]), (hi[0], hi[1], hi[2]), 0.0, tmax)
+    hit, t_enter = node_aabb_hit(tree, i, o, inv, tmax)
     if not tree.hybrid:
         return hit, t_enter
     frame, r, length, is_obb = leaf_obb(tree, i)
