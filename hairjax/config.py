@@ -155,6 +155,9 @@ class SceneConfig:
     seed: int = _f(0, _int(0, 2**31 - 1), "seed of the groom (or of the file's strand subset)")
     radius_factor: float = _f(0.4, _num(0.0, lo_open=True), "radius = factor x thickness (0.4 as "
                               "the paper's original code)")
+    transparency: float | None = _f(None, _num(0.0, 1.0), "replaces every segment's "
+                                    "transparency (0: opaque hair, as Mitsuba's curves); absent: "
+                                    "the file's or the groom's")
 
     def path(self) -> Path:
         """The resolved ``.hair`` path; ConfigError if it needs a data folder that is absent."""
@@ -513,10 +516,15 @@ def load_hair(scene: SceneConfig):
     """The scene's ``Hair``: grown procedurally, or read from its file (and strand-subsampled)."""
     if scene.file is None:
         from hairjax.scenes import make_scene
-        return make_scene(scene.procedural or "straight", scale=scene.scale, seed=scene.seed)
-    from hairjax.hairfile import read_hair
-    hair = read_hair(scene.path())
-    return hair if scene.scale >= 1.0 else subsample_strands(hair, scene.scale, scene.seed)
+        hair = make_scene(scene.procedural or "straight", scale=scene.scale, seed=scene.seed)
+    else:
+        from hairjax.hairfile import read_hair
+        hair = read_hair(scene.path())
+        if scene.scale < 1.0:
+            hair = subsample_strands(hair, scene.scale, scene.seed)
+    if scene.transparency is not None:  # one value for all: no per-point array is kept
+        hair = hair.replace(transparency=None, default_transparency=scene.transparency)
+    return hair
 
 
 def subsample_strands(hair, scale: float, seed: int):

@@ -12,6 +12,7 @@ from hairjax.config import (
     config_from_dict,
     default_config,
     load_config,
+    load_hair,
     reference_markdown,
     subsample_strands,
 )
@@ -101,6 +102,8 @@ BAD = [
     ("[scene]\nscale = 1.5", "scene.scale = 1.5"),
     ("[scene]\nseed = -3", "scene.seed = -3"),
     ("[scene]\nradius_factor = 0", "scene.radius_factor = 0"),
+    ("[scene]\ntransparency = 1.5", "scene.transparency = 1.5"),
+    ("[scene]\ntransparency = -0.1", "scene.transparency = -0.1"),
     ('[scene]\nprocedural = "bald"', 'scene.procedural = "bald"'),
     ('[scene]\nprocedural = "straight"\nfile = "a.hair"', "scene.file"),
     ('[scene]\nfile = ""', 'scene.file = ""'),
@@ -293,3 +296,20 @@ def test_with_render_replaces_only_render_fields():
     assert swept.render.fragments == cfg.render.fragments
     assert (swept.scene, swept.image, swept.lights) == (cfg.scene, cfg.image, cfg.lights)
     assert (cfg.render.method, cfg.render.rate) == ("cone", 4)  # the original is unchanged
+
+
+def test_scene_transparency_replaces_the_files_and_the_grooms(tmp_path):
+    from hairjax.hairfile import write_hair
+
+    hair = _hair([3, 5, 2, 4]).replace(
+        transparency=np.linspace(0.1, 0.9, 14).astype(np.float32))
+    write_hair(tmp_path / "h.hair", hair)
+    cfg = config_from_dict({"scene": {"file": str(tmp_path / "h.hair")}})
+    np.testing.assert_allclose(load_hair(cfg.scene).transparency, hair.transparency)
+    opaque = load_hair(config_from_dict({"scene": {"file": str(tmp_path / "h.hair"),
+                                                   "transparency": 0}}).scene)
+    assert opaque.transparency is None and opaque.default_transparency == 0.0
+    np.testing.assert_array_equal(opaque.points, hair.points)
+    groom = load_hair(config_from_dict({"scene": {"procedural": "straight", "scale": 0.01,
+                                                  "transparency": 0.5}}).scene)
+    assert groom.transparency is None and groom.default_transparency == 0.5
