@@ -45,6 +45,27 @@ def test_tile_pixels_follow_the_budget(devices):
     assert driver.tile_pixels(cfg(big, tile_pixels=100), 4, 1, devices) == -(-100 // align) * align
 
 
+@pytest.mark.parametrize("devices", [1, 2])
+def test_budget_tiles_are_balanced(devices):
+    # As few tiles as the budget allows, of equal size: the padding of the last tile is at most
+    # one aligned block per tile, not most of a tile.
+    align = driver.TILE_ALIGN * devices
+    for w, h in ((256, 256), (1000, 700), (24, 20)):
+        total = w * h
+        for rate in range(1, 7):
+            for mb in (64, 2048):
+                c = cfg({"width": w, "height": h}, method="cone", rate=rate, memory_budget_mb=mb)
+                t = driver.tile_pixels(c, rate * rate, 4, devices)
+                n = -(-total // t)
+                assert t % align == 0 and n * t - total < n * align, (w, h, rate, mb, t)
+                unbalanced = driver.tile_pixels(c, rate * rate, 4, devices, balance=False)
+                assert t <= unbalanced and n == -(-total // unbalanced)
+    # the case that found it: 3x3 at 256x256 on two devices, 2 tiles of 58,368 before
+    c = cfg({"width": 256, "height": 256}, method="cone", rate=3)
+    assert driver.tile_pixels(c, 9, 4, 2, balance=False) == 58368
+    assert driver.tile_pixels(c, 9, 4, 2) == 32768
+
+
 def test_a_small_budget_renders_in_more_tiles_with_the_same_image():
     scene = driver.prepare(cfg())
     whole = driver.render(cfg(), scene)

@@ -107,9 +107,15 @@ TILE_ALIGN = 64
 
 
 def tile_pixels(cfg: Config, samples_per_pixel: int, points_per_fragment: int,
-                devices: int = 1) -> int:
-    """Pixels per tile: the config's, or as many as the memory budget allows; rounded up to a
-    multiple of TILE_ALIGN.
+                devices: int = 1, balance: bool = True) -> int:
+    """Pixels per tile: the config's, or from the memory budget; rounded up to a multiple of
+    TILE_ALIGN.
+
+    From the budget, the image is split into as few tiles as the budget allows, and those are
+    made equal: the last tile is padded with pixels rendered twice, and "as many pixels as fit"
+    could leave it nearly all padding (256x256 at 3x3 on two devices: 58,368-pixel tiles, so
+    two tiles for 65,536 pixels did the work of 116,736, and the cone's 3x3 took as long as its
+    4x4); balanced, it is two tiles of 32,768. ``balance=False`` gives the unbalanced size.
 
     Why the rounding: XLA:CPU compiles a loop's vector body and its scalar remainder
     separately, and they may round differently in the last bit; with every tile a multiple of
@@ -128,7 +134,12 @@ def tile_pixels(cfg: Config, samples_per_pixel: int, points_per_fragment: int,
     samples = max(1, min(MAX_TILE_SAMPLES, budget // per_sample))
     total = cfg.image.width * cfg.image.height
     pixels = max(1, min(total, samples * devices // samples_per_pixel))
-    return int(-(-pixels // align) * align)
+    up = lambda n: -(-n // align) * align
+    pixels = up(pixels)
+    if balance:  # as many tiles as at that size, made equal (never more tiles, nor larger)
+        tiles = -(-total // pixels)
+        pixels = up(-(-total // tiles))
+    return int(pixels)
 
 
 def fragment_visibility(frags):
