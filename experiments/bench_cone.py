@@ -21,6 +21,9 @@ camera) twice, with seeds 0 and 1.
   apart; with --repeat N the fastest of N renders); speedup = reference seconds / cone seconds
   at the lowest equivalent rate; the same ratio of the passes' CPU seconds is reported beside
   it (it moves less with the machine's other load).
+* Where the RMS comes from (``runner.error_parts``): "lowpass", the RMS of both images blurred
+  by a 4-pixel Gaussian (a method's bias stays in it, the reference's noise does not), and
+  "mean %", the mean brightness difference.
 * Also: rays5 with the paper's coverage rule off at 2x2, when 2 is among the rates (the rule's
   effect on RMS); ``--tuned-rates`` adds analytic runs with ``--tuned``'s overrides.
 """
@@ -43,7 +46,7 @@ import numpy as np
 
 from hairjax.config import config_from_dict, load_config
 from hairjax.errors import ConfigError
-from hairjax.experiments.runner import rms_percent
+from hairjax.experiments.runner import error_parts, rms_percent
 from hairjax.render.driver import prepare, render
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -214,6 +217,8 @@ def main(argv=None) -> int:
     noise = rms_percent(ref, images[("ref", 1)])
     rows[0]["rms"] = 0.0
     rows[1]["rms"] = noise
+    rows[0]["error_parts"] = error_parts(ref, ref)
+    rows[1]["error_parts"] = error_parts(images[("ref", 1)], ref)
     ref_seconds = rows[0]["seconds"]
 
     log(f"# reference seed-to-seed RMS {noise:.3f}%")
@@ -230,6 +235,7 @@ def main(argv=None) -> int:
                                            coverage_rule=rule, **extra), scene, label, log,
                            args.repeat, args.progress)
         row["rms"] = rms_percent(img, ref)
+        row["error_parts"] = error_parts(img, ref)
         row["speedup"] = ref_seconds / max(row["seconds"], 1e-9)
         row["cpu_speedup"] = rows[0].get("cpu_seconds", float("nan")) / max(
             row["cpu_seconds"], 1e-9)
@@ -244,15 +250,19 @@ def main(argv=None) -> int:
         for key, img in images.items():
             np.save(out / ("_".join(str(k) for k in key) + ".npy"), img)
 
-    head = (f"{'run':<52}{'seconds':>9}{'compile':>9}{'RMS %':>8}{'vs ref':>8}"
-            f"{'nodes/px':>10}{'prims/px':>10}{'overflow':>10}")
+    head = (f"{'run':<52}{'seconds':>9}{'compile':>9}{'RMS %':>8}{'lowpass':>9}{'mean %':>8}"
+            f"{'vs ref':>8}{'nodes/px':>10}{'prims/px':>10}{'overflow':>10}")
     print(head)
     print("-" * len(head))
     for r in rows:
         sp = f"{r['speedup']:.2f}x" if "speedup" in r else "-"
+        ep = r["error_parts"]
         print(f"{r['label']:<52}{r['seconds']:>9.2f}{r['compile']:>9.1f}{r['rms']:>8.3f}"
+              f"{ep['lowpass']:>9.3f}{sum(ep['mean']) / len(ep['mean']):>+8.3f}"
               f"{sp:>8}{r['node_tests_per_pixel']:>10.0f}{r['prim_tests_per_pixel']:>10.1f}"
               f"{r['overflow_samples']:>10}")
+    print(f"# lowpass: RMS % of both images blurred by a {ep['sigma']:g}-pixel Gaussian (noise "
+          "averages out, bias stays); mean %: mean brightness difference (negative: darker)")
     rules = {"strict": noise, "paper": args.paper_threshold}
     summary = {"reference_seed_to_seed_rms": noise, "reference_seconds": ref_seconds,
                "reference_cpu_seconds": rows[0].get("cpu_seconds"),

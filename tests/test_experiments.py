@@ -11,7 +11,7 @@ from hairjax import cli
 from hairjax.errors import ConfigError
 from hairjax.experiments import paper_numbers as paper
 from hairjax.experiments import tables
-from hairjax.experiments.runner import rms_percent
+from hairjax.experiments.runner import error_parts, rms_percent
 from hairjax.experiments.spec import spec_from_dict
 from hairjax.render import driver
 
@@ -224,6 +224,26 @@ def test_preset_overrides_and_defaults():
     assert ci.rates == (2,) and ci.sweep_rates == (1, 2) and ci.scale_of("curly") == 0.5
     with pytest.raises(ConfigError, match=r"presets.ci.scale = 2: must be a finite number"):
         spec_from_dict({"table": "table2", "presets": {"ci": {"scale": 2}}}, "ci")
+
+
+def test_error_parts_tell_bias_from_noise():
+    rng = np.random.default_rng(3)
+    img = np.full((64, 64, 3), 0.5)
+    noisy = img + rng.normal(0, 0.05, img.shape)  # zero-mean noise: RMS ~5%, low-pass small
+    darker = img - 0.02  # a uniform bias: RMS = low-pass = 2%, mean -2 per channel
+    n, d = error_parts(noisy, img), error_parts(darker, img)
+    assert rms_percent(noisy, img) == pytest.approx(5.0, rel=0.05)
+    # white noise keeps ~1 / (2 sqrt(pi) sigma) ~ 7% of its RMS through the blur
+    assert n["lowpass"] < 0.15 * rms_percent(noisy, img)
+    assert max(abs(m) for m in n["mean"]) < 0.3
+    assert d["lowpass"] == pytest.approx(2.0, rel=1e-6)
+    np.testing.assert_allclose(d["mean"], [-2.0] * 3, rtol=1e-9)
+    # a bias in one half only: the low-pass keeps it (the blur spreads only the edge)
+    half = img.copy()
+    half[:, :32] += 0.04
+    h = error_parts(half, img)
+    assert rms_percent(half, img) * 0.9 < h["lowpass"] <= rms_percent(half, img)
+    np.testing.assert_allclose(h["mean"], [2.0] * 3, rtol=1e-9)
 
 
 def test_rms_percent_clips_to_unit_range():

@@ -24,7 +24,7 @@ from hairjax.experiments.cache import RenderCache, environment, render_key
 from hairjax.experiments.spec import PAPER_ROWS, SCENE_DIR, Spec
 from hairjax.render import driver
 
-__all__ = ["Render", "Runner", "rms_percent"]
+__all__ = ["Render", "Runner", "error_parts", "rms_percent"]
 
 
 def rms_percent(a, b) -> float:
@@ -32,6 +32,25 @@ def rms_percent(a, b) -> float:
     a = np.clip(np.asarray(a, np.float64), 0.0, 1.0)
     b = np.clip(np.asarray(b, np.float64), 0.0, 1.0)
     return float(np.sqrt(np.mean((a - b) ** 2)) * 100.0)
+
+
+def error_parts(a, b, sigma: float = 4.0) -> dict:
+    """Where ``rms_percent(a, b)`` comes from, for images [H, W, C] (both clipped to [0, 1]).
+
+    ``lowpass``: the RMS of the two images each blurred by a Gaussian of ``sigma`` pixels, in
+    percent. Noise averages out of it (a 16x16 reference against another seed: ~0.05% on
+    straight.hair at 256x256), a bias of the method does not: when it stays near the full RMS
+    the error is bias, not noise, and more samples will not remove it. ``mean``: mean(a) -
+    mean(b) per channel in percent, the brightness bias (negative: a is darker).
+    """
+    from skimage.filters import gaussian
+
+    a = np.clip(np.asarray(a, np.float64), 0.0, 1.0)
+    b = np.clip(np.asarray(b, np.float64), 0.0, 1.0)
+    blur = lambda x: gaussian(x, sigma=sigma, channel_axis=-1, mode="nearest")
+    low = float(np.sqrt(np.mean((blur(a) - blur(b)) ** 2)) * 100.0)
+    return {"lowpass": low, "sigma": sigma,
+            "mean": [float(x) for x in 100.0 * (a.mean(axis=(0, 1)) - b.mean(axis=(0, 1)))]}
 
 
 @dataclasses.dataclass
