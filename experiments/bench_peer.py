@@ -22,7 +22,12 @@ compiling call; ratios are hairjax / Mitsuba from this one run (the machine is n
 * time to a 16x16-quality image: Mitsuba ``direct`` at --spp 256 vs hairjax's stochastic
   reference (method "ray", 16x16) and its cone tracer at --cone-rate. With --ref-rate R < 16
   the reference is rendered at RxR and its 16x16 time is ESTIMATED as time x 256 / R^2 (marked
-  "est."): its cost per sample does not depend on the rate.
+  "est."): its cost per sample does not depend on the rate. Each --cone-set adds a cone row
+  with those render settings (e.g. the analytic coverage, or ``shadows=volume``). Whether a
+  cone row is of 16x16 quality is not measured here: ``bench_cone.py --set
+  scene.transparency=0`` measures its RMS against the 16x16 reference on the same opaque hair
+  (session 6: on opaque straight.hair at 256x256 no cone setting is at 2x2;
+  experiments/results/cpu/cone_opaque_256.md).
 * geometry: IoU of the alpha > 0.5 masks and mean |alpha difference| at --iou-size, hairjax ray
   (--iou-rate) and cone against Mitsuba at iou-rate^2 spp, and Mitsuba seed 0 vs seed 1 at the
   same spp as the noise floor.
@@ -95,6 +100,14 @@ def scene_config(args, which, tmp):
 
 
 
+def cone_config(cfg, rate, extra):
+    """``cfg`` as a cone render at ``rate`` with ``extra``'s "key=value,..." render overrides
+    (validated as config overrides: a bad key or value is a one-line ConfigError)."""
+    sets = [f"render.{x.strip()}" for x in extra.split(",") if x.strip()]
+    d = cfg.with_render(method="cone", rate=rate).to_dict()
+    return config_from_dict(d, overrides=sets, source="--cone-set")
+
+
 def with_size(cfg, scene, size):
     cam = scene.camera
     cam = make_camera(cam.position, cam.target, cam.up, cam.fov, size, size)
@@ -164,7 +177,7 @@ def fmt(v, kind):
 
 def ratio_table(label, mits, hj, args):
     vs = args.variants
-    ref, cone = hj["ref"], hj["cone"]
+    ref = hj["ref"]
     scale = 256 / args.ref_rate ** 2
     est = "" if args.ref_rate == 16 else f" (est. x{scale:g} from {args.ref_rate}x"\
         f"{args.ref_rate})"
@@ -182,9 +195,11 @@ def ratio_table(label, mits, hj, args):
          ref["samples"] / ref["seconds"]),
         (f"16x16 image s: Mitsuba {args.spp} spp / hairjax ray 16x16{est}", "time",
          {v: mits[v]["render_s"] for v in vs}, ref["seconds"] * scale),
-        ((f"16x16 image s: Mitsuba {args.spp} spp / hairjax cone {args.cone_rate}x"
-         f"{args.cone_rate}"), "time", {v: mits[v]["render_s"] for v in vs}, cone["seconds"]),
     ]
+    for extra, c in hj["cones"]:
+        rows.append(((f"image s: Mitsuba {args.spp} spp / hairjax cone {args.cone_rate}x"
+                      f"{args.cone_rate}" + (f" [{extra}]" if extra else "")), "time",
+                     {v: mits[v]["render_s"] for v in vs}, c["seconds"]))
     head = ["metric"] + [f"Mitsuba {v}" for v in vs] + ["hairjax"] + [f"hairjax/{v}" for v in vs]
     lines = [(f"\n## {label}, {args.size}x{args.size} (median of {args.repeat}; ratio > 1: hairjax "
              "higher, which is better for rays/s and worse for seconds)"),
@@ -194,8 +209,10 @@ def ratio_table(label, mits, hj, args):
         cells += ["-" if m[v] is None else f"{h / m[v]:.3f}" for v in vs]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines.append(f"compile / first call s: hairjax prepare {hj['build']['first_s']:.1f}, ray "
-                 f"{ref['compile_s']:.1f}, cone {cone['compile_s']:.1f}; " + ", ".join(
+                 f"{ref['compile_s']:.1f}, cone {hj['cone']['compile_s']:.1f}; " + ", ".join(
                      f"Mitsuba {v} first render {mits[v]['first_s']:.2f}" for v in vs))
+    lines.append("a cone row is of 16x16 quality only at or above its equivalent rate on this "
+                 "hair: bench_cone.py --set scene.transparency=0 measures it")
     lines.append(f"shadow rays per camera sample: hairjax {ref['shadow_rays'] / ref['samples']:.2f}"
                  + "".join(f", Mitsuba {v} {mits[v]['shadow_rays'] / mits[v]['rays']:.2f}"
                            for v in vs if "rays" in mits[v]))
@@ -216,10 +233,13 @@ def run_scene(args, which, mi, dr, tmp, results):
     mits = mitsuba_all(args, mi, dr, curves, scene, cfg)
     ref = hairjax_render(cfg, scene, args.repeat)
     log(f"# hairjax ray {args.ref_rate}x{args.ref_rate}: {ref['seconds']:.2f} s")
-    cone = hairjax_render(cfg.with_render(method="cone", rate=args.cone_rate), scene,
-                          args.repeat)
-    log(f"# hairjax cone {args.cone_rate}x{args.cone_rate}: {cone['seconds']:.2f} s")
-    hj = {"build": build, "ref": ref, "cone": cone}
+    cones = []
+    for extra in ["", *args.cone_set]:
+        ccfg = cone_config(cfg, args.cone_rate, extra)
+        cones.append((extra, hairjax_render(ccfg, scene, args.repeat)))
+        log(f"# hairjax cone {args.cone_rate}x{args.cone_rate} {extra}: "
+            f"{cones[-1][1]['seconds']:.2f} s")
+    hj = {"build": build, "ref": ref, "cone": cones[0][1], "cones": cones}
     lines = ratio_table(label, mits, hj, args)
     print("\n".join(lines), flush=True)
     geo = geometry(args, mi, dr, curves, cfg, scene, hj, mits, hair)
@@ -273,6 +293,8 @@ def strip(d):
     """Drop the image arrays for the JSON record."""
     if isinstance(d, dict):
         return {k: strip(v) for k, v in d.items() if k != "alpha"}
+    if isinstance(d, list | tuple):
+        return [strip(v) for v in d]
     return d
 
 
@@ -298,6 +320,9 @@ def main(argv=None) -> int:
                     "rendered (16 = measured; less: the 16x16 time is estimated; default 4, "
                     "quick 16)")
     ap.add_argument("--cone-rate", type=int, default=2, help="cone tracer rate (2)")
+    ap.add_argument("--cone-set", action="append", default=[], metavar="KEY=VALUE,...",
+                    help="an extra cone row with these render settings, e.g. 'coverage=analytic,"
+                    "shadows=volume' (repeatable)")
     ap.add_argument("--spp", type=int, default=256, help="Mitsuba samples per pixel (256)")
     ap.add_argument("--repeat", type=int, default=3, help="median of this many runs (3)")
     ap.add_argument("--variants", nargs="+", default=["llvm_ad_rgb", "scalar_rgb"])
@@ -312,6 +337,12 @@ def main(argv=None) -> int:
     args.iou_rate = args.iou_rate or (args.ref_rate if q else 4)
     if args.iou_cone is None:
         args.iou_cone = ["rays5", "analytic"]
+    try:  # a bad --cone-set fails now, not after the Mitsuba renders
+        for extra in args.cone_set:
+            cone_config(config_from_dict({}), args.cone_rate, extra)
+    except HairjaxError as e:
+        print(f"bench_peer: {e}", file=sys.stderr)
+        return 2
     try:
         mi, dr = peer.import_mitsuba()
         if any(v.startswith("llvm") for v in args.variants) and not peer.find_libllvm() \

@@ -154,3 +154,31 @@ def test_mitsuba_image_orientation_matches_hairjax_camera(tmp_path):
         box = alpha[int(min(r0, r1)) + 1:int(max(r0, r1)) - 1, :]
         cols = np.flatnonzero(box.max(axis=0) > 0.5)
         assert cols.size and abs(cols.mean() + 0.5 - 0.5 * (c0 + c1)) < 1.0
+
+
+def _bench_peer(monkeypatch):
+    import importlib.util
+    import os
+
+    # Its import sets XLA_FLAGS by default (host devices); keep this process's as it is.
+    monkeypatch.setenv("XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))
+    spec = importlib.util.spec_from_file_location("bench_peer", ROOT / "experiments" /
+                                                  "bench_peer.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_bench_peer_cone_set_rows_take_validated_render_settings(capsys, monkeypatch):
+    bench = _bench_peer(monkeypatch)
+    cfg = load_config(ROOT / "configs" / "default.toml")
+    c = bench.cone_config(cfg, 2, "coverage=analytic, shadows=volume,fragments=32")
+    r = c.render
+    assert (r.method, r.rate, r.coverage, r.shadows, r.fragments) == ("cone", 2, "analytic",
+                                                                       "volume", 32)
+    assert c.scene == cfg.scene and c.camera == cfg.camera
+    assert bench.cone_config(cfg, 3, "").render == cfg.with_render(method="cone", rate=3).render
+    # A bad setting fails before any rendering (or Mitsuba import), one line, exit 2.
+    assert bench.main(["--cone-set", "coverag=analytic"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "render.coverag: unknown key" in err
