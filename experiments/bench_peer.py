@@ -197,8 +197,8 @@ def ratio_table(label, mits, hj, args):
          {v: mits[v]["render_s"] for v in vs}, ref["seconds"] * scale),
     ]
     for extra, c in hj["cones"]:
-        rows.append(((f"image s: Mitsuba {args.spp} spp / hairjax cone {args.cone_rate}x"
-                      f"{args.cone_rate}" + (f" [{extra}]" if extra else "")), "time",
+        rows.append(((f"image s: Mitsuba {args.spp} spp / hairjax cone {c['rate']}x{c['rate']}"
+                      + (f" [{extra}]" if extra else "")), "time",
                      {v: mits[v]["render_s"] for v in vs}, c["seconds"]))
     head = ["metric"] + [f"Mitsuba {v}" for v in vs] + ["hairjax"] + [f"hairjax/{v}" for v in vs]
     lines = [(f"\n## {label}, {args.size}x{args.size} (median of {args.repeat}; ratio > 1: hairjax "
@@ -236,8 +236,9 @@ def run_scene(args, which, mi, dr, tmp, results):
     cones = []
     for extra in ["", *args.cone_set]:
         ccfg = cone_config(cfg, args.cone_rate, extra)
-        cones.append((extra, hairjax_render(ccfg, scene, args.repeat)))
-        log(f"# hairjax cone {args.cone_rate}x{args.cone_rate} {extra}: "
+        cones.append((extra, {**hairjax_render(ccfg, scene, args.repeat),
+                              "rate": ccfg.render.rate}))
+        log(f"# hairjax cone {ccfg.render.rate}x{ccfg.render.rate} {extra}: "
             f"{cones[-1][1]['seconds']:.2f} s")
     hj = {"build": build, "ref": ref, "cone": cones[0][1], "cones": cones}
     lines = ratio_table(label, mits, hj, args)
@@ -322,7 +323,7 @@ def main(argv=None) -> int:
     ap.add_argument("--cone-rate", type=int, default=2, help="cone tracer rate (2)")
     ap.add_argument("--cone-set", action="append", default=[], metavar="KEY=VALUE,...",
                     help="an extra cone row with these render settings, e.g. 'coverage=analytic,"
-                    "shadows=volume' (repeatable)")
+                    "shadows=volume', or 'rate=4,...' for another rate (repeatable)")
     ap.add_argument("--spp", type=int, default=256, help="Mitsuba samples per pixel (256)")
     ap.add_argument("--repeat", type=int, default=3, help="median of this many runs (3)")
     ap.add_argument("--variants", nargs="+", default=["llvm_ad_rgb", "scalar_rgb"])
