@@ -74,3 +74,31 @@ def test_a_small_budget_renders_in_more_tiles_with_the_same_image():
     assert tiled["tile_pixels"] < whole["tile_pixels"]
     np.testing.assert_array_equal(whole["image"], tiled["image"])
     np.testing.assert_array_equal(whole["alpha"], tiled["alpha"])
+
+
+@pytest.mark.parametrize("devices", [1, 2, 4])
+def test_tile_order_deals_pixels_to_devices_and_covers_the_image_once(devices):
+    total, per_tile = 1000, 64 * devices * 3
+    seen = []
+    for start in range(0, total, per_tile):
+        ids, real = driver.tile_order(start, per_tile, total, devices)
+        assert ids.shape == real.shape == (per_tile,)
+        assert ((ids >= 0) & (ids < total)).all()
+        seen.extend(ids[real].tolist())
+        # shard_map's block for device d holds every devices-th pixel of the tile
+        block = ids.reshape(devices, -1)
+        for d in range(devices):
+            want = (np.arange(start, start + per_tile)[d::devices]) % total
+            np.testing.assert_array_equal(block[d], want)
+    assert sorted(seen) == list(range(total))  # every pixel once, padding flagged not real
+
+
+def test_one_tile_or_three_padded_ones_render_the_same_bits():
+    # tile_order's padding and scatter back, on this process's device(s); the deal over two
+    # devices is tests/test_render.py's subprocess test (one device against two, same bits).
+    scene = driver.prepare(cfg())
+    one = driver.render(cfg(tile_pixels=480), scene)
+    three = driver.render(cfg(tile_pixels=192), scene)
+    assert one["tiles"] == 1 and three["tiles"] == 3
+    np.testing.assert_array_equal(one["image"], three["image"])
+    np.testing.assert_array_equal(one["tests"], three["tests"])

@@ -142,6 +142,23 @@ def tile_pixels(cfg: Config, samples_per_pixel: int, points_per_fragment: int,
     return int(pixels)
 
 
+def tile_order(start: int, per_tile: int, total: int, devices: int):
+    """(pixel ids [per_tile], real [per_tile] bool) of the tile that starts at pixel ``start``.
+
+    The last tile is padded with real pixels from the image's start (``real`` False: rendered
+    twice, kept once). Dealt round-robin to the devices: ``shard_map`` gives each device a
+    contiguous block of the tile, and a block of whole rows would give one device the hair's
+    dense middle and another the sparse top (straight.hair, cone 2x2 at 256x256 on 2 devices:
+    two tiles of 32,768 pixels traced in 10.6 s against 6.7 s for one tile of 65,536). Dealt
+    out, each device sees every ``devices``-th pixel of the tile, the same mix of dense and
+    sparse. Each pixel's work does not depend on its device, so the image does not either.
+    """
+    base = np.arange(start, start + per_tile)
+    if devices > 1:  # per_tile is a multiple of TILE_ALIGN * devices
+        base = base.reshape(-1, devices).T.reshape(-1)
+    return base % total, base < total
+
+
 def fragment_visibility(frags):
     """[S, K] visibility in front of each fragment: the coverage mask's (``frag_vis``, composite
     "mask") or the AT curve's at the fragment's depth."""
@@ -293,8 +310,7 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
     t_compile = vol_times["compile"]
     bar = _progress(len(starts), progress, f"{cfg.name} {r.method} {r.rate}x{r.rate}")
     for start in starts:
-        count = min(per_tile, total - start)
-        ids = np.arange(start, start + per_tile) % total  # pad the last tile with real pixels
+        ids, real = tile_order(start, per_tile, total, len(devices))
         px = jnp.asarray(ids % width, jnp.int32)
         py = jnp.asarray(ids // width, jnp.int32)
         args = (scene.tree, scene.prims, scene.camera, px, py, jnp.int32(r.seed))
@@ -308,14 +324,14 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
                                   scene.prims, scene.lights, frags)
         rgb, a = clock.run("shading", compiled["shading"], scene.prims, scene.lights, frags,
                            trans, background)
-        sl = slice(start, start + count)
-        image[sl] = np.asarray(rgb)[:count]
-        alpha[sl] = np.asarray(a)[:count]
+        sl = ids[real]
+        image[sl] = np.asarray(rgb)[real]
+        alpha[sl] = np.asarray(a)[real]
         t = np.asarray(frags["tests"]).reshape(per_tile, spp, 2).sum(axis=1)
-        tests[sl] = t[:count]
-        ov = np.asarray(frags["overflow"]).reshape(per_tile, spp)[:count]
+        tests[sl] = t[real]
+        ov = np.asarray(frags["overflow"]).reshape(per_tile, spp)[real]
         overflow += int((ov > 0).sum())
-        cf = np.asarray(frags["culled_full"]).reshape(per_tile, spp)[:count]
+        cf = np.asarray(frags["culled_full"]).reshape(per_tile, spp)[real]
         culled += int((cf > 0).sum())
         # (padded pixels of the last tile count twice here: negligible for a total)
         shadow_tests += np.asarray(stests).reshape(-1, 3).sum(axis=0)
