@@ -26,8 +26,8 @@ compiling call; ratios are hairjax / Mitsuba from this one run (the machine is n
   with those render settings (e.g. the analytic coverage, or ``shadows=volume``). Whether a
   cone row is of 16x16 quality is not measured here: ``bench_cone.py --set
   scene.transparency=0`` measures its RMS against the 16x16 reference on the same opaque hair
-  (session 6: on opaque straight.hair at 256x256 no cone setting is at 2x2;
-  experiments/results/cpu/cone_opaque_256.md).
+  (session 6, opaque straight.hair at 256x256: no cone setting reaches it at 2x2; the tuned
+  analytic cone does at 4x4; experiments/results/cpu/cone_opaque_256.md).
 * geometry: IoU of the alpha > 0.5 masks and mean |alpha difference| at --iou-size, hairjax ray
   (--iou-rate) and cone against Mitsuba at iou-rate^2 spp, and Mitsuba seed 0 vs seed 1 at the
   same spp as the noise floor.
