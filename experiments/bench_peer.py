@@ -209,7 +209,7 @@ def ratio_table(label, mits, hj, args):
         cells += ["-" if m[v] is None else f"{h / m[v]:.3f}" for v in vs]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines.append(f"compile / first call s: hairjax prepare {hj['build']['first_s']:.1f}, ray "
-                 f"{ref['compile_s']:.1f}, cone {hj['cone']['compile_s']:.1f}; " + ", ".join(
+                 f"{ref['compile_s']:.1f}, cone {hj['cones'][0][1]['compile_s']:.1f}; " + ", ".join(
                      f"Mitsuba {v} first render {mits[v]['first_s']:.2f}" for v in vs))
     lines.append("a cone row is of 16x16 quality only at or above its equivalent rate on this "
                  "hair: bench_cone.py --set scene.transparency=0 measures it")
@@ -240,7 +240,7 @@ def run_scene(args, which, mi, dr, tmp, results):
                               "rate": ccfg.render.rate}))
         log(f"# hairjax cone {ccfg.render.rate}x{ccfg.render.rate} {extra}: "
             f"{cones[-1][1]['seconds']:.2f} s")
-    hj = {"build": build, "ref": ref, "cone": cones[0][1], "cones": cones}
+    hj = {"build": build, "ref": ref, "cones": cones}  # cones[0]: the config's own cone
     lines = ratio_table(label, mits, hj, args)
     print("\n".join(lines), flush=True)
     geo = geometry(args, mi, dr, curves, cfg, scene, hj, mits, hair)
@@ -269,7 +269,7 @@ def geometry(args, mi, dr, curves, cfg, scene, hj, mits, hair):
     cr = args.cone_rate
     for cov in args.iou_cone:
         if reuse and cov == cfg.render.coverage:
-            a = hj["cone"]["alpha"]
+            a = hj["cones"][0][1]["alpha"]
         else:
             a = hairjax_render(cfg2.with_render(method="cone", rate=cr, coverage=cov), scene2,
                                1)["alpha"]
