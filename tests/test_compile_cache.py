@@ -144,3 +144,29 @@ def test_the_cache_never_holds_more_than_its_capacity_and_evicts_the_least_recen
 def _args():
     px = jnp.arange(8, dtype=jnp.int32)
     return (jnp.ones(4), jnp.ones(2), jnp.float32(1.0), px, px, jnp.int32(0))
+
+
+def test_preparing_a_scene_of_a_new_size_compiles_a_few_jitted_passes_not_eager_ops():
+    """Each eager jnp op on new shapes is an XLA compile of its own (25-180 ms each on the 2-core
+    box): the BVH build, its threaded layout, OBB count and SAH report are jitted passes or host
+    work, so a scene of a size never prepared before compiles about ten executables (it was 45
+    when the layout and the stats ran as eager ops)."""
+    from jax import monitoring
+    from jax._src.dispatch import BACKEND_COMPILE_EVENT
+
+    compiles = []
+
+    def listen(event, seconds, **_):
+        if event == BACKEND_COMPILE_EVENT:
+            compiles.append(seconds)
+
+    # 0.0137 of the groom's strands: a segment count no other test prepares, so nothing is cached
+    c = config_from_dict({"scene": {"procedural": "straight", "scale": 0.0137},
+                          "render": {"bvh": "hybrid"}})
+    monitoring.register_event_duration_secs_listener(listen)
+    try:
+        scene = driver.prepare(c)
+    finally:
+        monitoring.unregister_event_duration_listener(listen)
+    assert scene.bvh["obb_leaves"] > 0  # the hybrid's OBB pass ran
+    assert 4 <= len(compiles) <= 10, len(compiles)

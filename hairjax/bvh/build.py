@@ -131,11 +131,6 @@ def _bounds_pass(children, parent, ranges, perm, lo, hi):
     return Bvh(children=children, parent=parent, lo=node_lo, hi=node_hi, size=size, perm=perm)
 
 
-@jax.jit
-def _sah(bvh: Bvh):
-    return treelets.sah_cost(bvh.children, bvh.lo, bvh.hi)
-
-
 @dataclasses.dataclass(frozen=True)
 class TimedBuild:
     """What ``build_timed`` returns (the arrays of its last run; every run computes the same).
@@ -222,10 +217,10 @@ def build_timed(lo, hi, centroids, *, bits=63, rounds=3, gamma=treelets.TREELET_
         children, parent, ranges = timed("radix_tree", _radix_pass, keys)
         lbvh = timed("bounds", _bounds_pass, children, parent, ranges, perm, lo, hi)
         if sah_lbvh is None:
-            sah_lbvh = float(_sah(lbvh))
+            sah_lbvh = float(treelets.sah_cost(lbvh.children, lbvh.lo, lbvh.hi))
         bvh = timed("treelets", trbvh, lbvh, rounds=rounds, gamma=gamma)
         if sah_trbvh is None:
-            sah_trbvh = float(_sah(bvh))
+            sah_trbvh = float(treelets.sah_cost(bvh.children, bvh.lo, bvh.hi))
         obb = None
         threaded = {}
         for v in variants:

@@ -24,6 +24,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from hairjax.errors import ConfigError
 from hairjax.geometry.obb import obb_frame, segment_length
@@ -61,7 +62,10 @@ class ObbLeaves:
     def count(self) -> int:
         if self.matrix is not None:
             return int(self.matrix.shape[0])
-        return int(jnp.sum(self.leaf_slot >= 0))
+        # on the host: slots are 0..K-1 in order, -1 elsewhere (an eager jnp reduction here was
+        # two more XLA compiles per scene size)
+        slot = np.asarray(self.leaf_slot)
+        return int(slot.max()) + 1 if slot.size else 0
 
 
 @jax.jit

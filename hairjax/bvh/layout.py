@@ -122,26 +122,39 @@ def thread(bvh: Bvh, obb: ObbLeaves | None = None, eye=None) -> Threaded:
     The hybrid storage is ``obb``'s (``hairjax.bvh.hybrid.hybrid_leaves``). With ``eye`` (a
     camera position), each node's nearer child comes first (``near_first``).
     """
+    eye = None if eye is None else jnp.asarray(eye, jnp.float32)
+    slot = None if obb is None else obb.leaf_slot
+    flag = obb is not None and obb.storage == "derived"
+    lo, hi, skip, prim, node_slot = _thread_arrays(bvh, slot, eye, flag=flag)
+    extra = {}
+    if obb is not None:
+        if obb.storage == "matrix":
+            extra = {"obb_slot": node_slot, "obb_matrix": obb.matrix, "obb_size": obb.size}
+        else:
+            # the segment arrays are attached here, outside the jit, so that they stay the
+            # very buffers the render's Prims hold (``SHARED_FIELDS``)
+            extra = {"is_obb": node_slot, "seg_p0": obb.p0, "seg_p1": obb.p1,
+                     "seg_radius": obb.radius}
+    return Threaded(lo=lo, hi=hi, skip=skip, prim=prim, **extra)
+
+
+# One jitted pass, not ~15 eager ops: each eager op on new shapes is its own XLA compile (25-180
+# ms each on the 2-core CPU, ~1.5 s of a cold default render's set-up).
+@functools.partial(jax.jit, static_argnames=("flag",))
+def _thread_arrays(bvh: Bvh, leaf_slot, eye, *, flag):
+    """(lo, hi, skip, prim, node slot) in depth-first order; the slot [N] int32 (-1: no OBB), or
+    with ``flag`` the bool [N] "is an OBB leaf"; None without ``leaf_slot``."""
     n = bvh.num_prims
     children = bvh.children
     if eye is not None:
-        children = near_first(children, bvh.lo, bvh.hi, jnp.asarray(eye, jnp.float32))
+        children = near_first(children, bvh.lo, bvh.hi, eye)
     pos = preorder(children, bvh.parent, bvh.size)
     skip_of = pos + 2 * bvh.size - 1  # a subtree of s leaves spans 2s - 1 nodes
-    leaf_prim = jnp.concatenate([jnp.full((n - 1,), -1, jnp.int32), bvh.perm])
+    internal = jnp.full((n - 1,), -1, jnp.int32)
     scatter = lambda a: jnp.zeros_like(a).at[pos].set(a)
-    extra = {}
-    if obb is not None:
-        slot = scatter(jnp.concatenate([jnp.full((n - 1,), -1, jnp.int32), obb.leaf_slot]))
-        if obb.storage == "matrix":
-            extra = {"obb_slot": slot, "obb_matrix": obb.matrix, "obb_size": obb.size}
-        else:
-            extra = {"is_obb": slot >= 0, "seg_p0": obb.p0, "seg_p1": obb.p1,
-                     "seg_radius": obb.radius}
-    return Threaded(
-        lo=scatter(bvh.lo),
-        hi=scatter(bvh.hi),
-        skip=scatter(skip_of.astype(jnp.int32)),
-        prim=scatter(leaf_prim),
-        **extra,
-    )
+    slot = None if leaf_slot is None else scatter(jnp.concatenate([internal, leaf_slot]))
+    if flag:
+        slot = slot >= 0
+    return (scatter(bvh.lo), scatter(bvh.hi), scatter(skip_of.astype(jnp.int32)),
+            scatter(jnp.concatenate([internal, bvh.perm])), slot)
+

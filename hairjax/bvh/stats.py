@@ -30,11 +30,6 @@ def _depth_sah(children, parent, lo, hi):
     return d_max, d_mean, treelets.sah_cost(children, lo, hi)
 
 
-@jax.jit
-def _sah(bvh: build.Bvh):
-    return treelets.sah_cost(bvh.children, bvh.lo, bvh.hi)
-
-
 def bvh_stats(bvh: build.Bvh, threaded: layout.Threaded, obb: hybrid.ObbLeaves | None = None
               ) -> dict:
     """Counts, leaf depths, SAH cost and layout memory of one built BVH.
@@ -104,9 +99,9 @@ def build_scene_bvhs(segments, variants=VARIANTS, rounds: int = 3, obb_factor: f
         sah_lbvh, sah_trbvh = res.sah_lbvh, res.sah_trbvh
     else:
         lbvh = build.build(lo, hi, centroids, bits=bits, rounds=0)
-        sah_lbvh = float(_sah(lbvh))
+        sah_lbvh = float(treelets.sah_cost(lbvh.children, lbvh.lo, lbvh.hi))
         bvh = build.trbvh(lbvh, rounds=rounds)
-        sah_trbvh = float(_sah(bvh))
+        sah_trbvh = float(treelets.sah_cost(bvh.children, bvh.lo, bvh.hi))
         obb = (hybrid.hybrid_leaves(bvh.perm, *prims, factor=obb_factor, storage=obb_storage)
                if "hybrid" in variants else None)
         threaded = {v: layout.thread(bvh, obb if v == "hybrid" else None) for v in variants}

@@ -314,6 +314,7 @@ def default_chunk(num_prims):
     return 128
 
 
+@jax.jit  # reported once per build: one compile, not one per eager op
 def sah_cost(children, lo, hi):
     """SAH cost normalised by the root's area: sum of C_i A(internal) + C_t A(leaf) / A(root)."""
     area = box_area(lo, hi)
