@@ -230,7 +230,8 @@ def _run_render(args: argparse.Namespace) -> int:
     print(f"{config.name}: {config.render.method} {config.render.rate}x{config.render.rate} "
           f"{config.image.width}x{config.image.height} in {t['total']:.2f} s (trace "
           f"{t['trace']:.2f}, transmittance {t['transmittance']:.2f}, shading "
-          f"{t['shading']:.2f}; compile {t['compile']:.1f}) -> {paths['png']}")
+          f"{t['shading']:.2f}; scene and BVH {t['prepare']:.1f}, compile {t['compile']:.1f}, "
+          f"wall {t['wall']:.1f}) -> {paths['png']}")
     status = result["status"]
     if status["fragment_overflow_samples"]:
         print(f"  note: {status['fragment_overflow_samples']} of {status['samples']} samples had "

@@ -45,7 +45,9 @@ def test_image_is_finite_and_shows_hair_over_background():
     np.testing.assert_allclose(img[bg], np.broadcast_to([0.2, 0.3, 0.4], img[bg].shape),
                                rtol=1e-6)
     assert out["counters"]["node_tests_per_pixel"] > out["counters"]["prim_tests_per_pixel"] > 0
-    assert set(out["timings"]) >= {"trace", "transmittance", "shading", "total", "compile"}
+    assert set(out["timings"]) >= {"trace", "transmittance", "shading", "total", "compile",
+                                   "prepare", "wall"}
+    assert out["timings"]["prepare"] == 0.0  # the scene was prepared before the render
 
 
 def test_aabb_and_hybrid_give_the_same_image_with_fewer_tests():
@@ -143,6 +145,8 @@ def test_two_host_devices_give_the_same_image(tmp_path):
         from hairjax.render import driver
         out = driver.render(cfg(bvh="aabb"))
         assert out["devices"] == 2, jax.devices()
+        t = out["timings"]  # no scene given: the render prepared it, and says how long it took
+        assert 0 < t["prepare"] and t["prepare"] + t["compile"] + t["total"] <= t["wall"], t
         np.save({str(tmp_path / "img.npy")!r}, out["image"])
     """)
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",

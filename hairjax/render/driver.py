@@ -274,7 +274,10 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
     """Render ``cfg``; returns image [H, W, 3] linear, alpha [H, W], per-pixel test counts
     [H, W, 2] (node box tests, primitive tests of the primary samples), timings and status."""
     t_start = time.perf_counter()
-    scene = scene or prepare(cfg)
+    t_prepare = 0.0
+    if scene is None:
+        scene = prepare(cfg)
+        t_prepare = time.perf_counter() - t_start
     r = cfg.render
     spp = r.rate * r.rate
     trace, points_per_fragment = _trace_fn(cfg, plain)
@@ -343,7 +346,8 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
         "image": image.reshape(height, width, 3),
         "alpha": alpha.reshape(height, width),
         "tests": tests.reshape(height, width, 2),
-        "timings": {**clock.times, "total": seconds, "compile": t_compile,
+        # prepare: the scene set-up and BVH build when no scene was given (else 0); wall: all
+        "timings": {**clock.times, "total": seconds, "compile": t_compile, "prepare": t_prepare,
                     "wall": time.perf_counter() - t_start, "cpu": clock.cpu},
         "counters": {
             "node_tests_per_pixel": float(tests[:, 0].mean()),
