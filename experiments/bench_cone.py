@@ -62,21 +62,12 @@ def parse_rates(text):
     return [int(x) for x in text.split(",")]
 
 
-def parse_overrides(text):
-    """'cutoff=exact,fragments=32,shadow_min_weight=0.01' -> {'cutoff': 'exact', 'fragments': 32,
-    'shadow_min_weight': 0.01}."""
-    out = {}
-    for item in filter(None, (x.strip() for x in text.split(","))):
-        key, _, val = item.partition("=")
-        val = val.strip()
-        for kind in (int, float):
-            try:
-                val = kind(val)
-                break
-            except ValueError:
-                pass
-        out[key.strip()] = val
-    return out
+def tuned_overrides(cfg, text):
+    """'cutoff=exact,fragments=32' -> {'cutoff': 'exact', 'fragments': 32}, validated as
+    ``--set render.cutoff=exact`` would be (a bad key or value: one-line ConfigError)."""
+    render = cfg.with_render_sets(text, "--tuned").render
+    return {k: getattr(render, k)
+            for k in (x.partition("=")[0].strip() for x in text.split(",") if x.strip())}
 
 
 def base_config(args):
@@ -182,6 +173,7 @@ def main(argv=None) -> int:
 
     try:
         cfg = base_config(args)
+        tuned = tuned_overrides(cfg, args.tuned)  # before any render: a typo costs no minutes
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -226,7 +218,6 @@ def main(argv=None) -> int:
     runs = [(cov, rate, True, {}) for rate in rates for cov in ("rays5", "analytic")]
     if 2 in rates:
         runs.append(("rays5", 2, False, {}))
-    tuned = parse_overrides(args.tuned)
     runs += [("analytic", rate, True, tuned) for rate in parse_rates(args.tuned_rates)]
     for cov, rate, rule, extra in runs:
         tag = "".join(f" {k}={v}" for k, v in extra.items())

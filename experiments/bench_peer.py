@@ -103,9 +103,7 @@ def scene_config(args, which, tmp):
 def cone_config(cfg, rate, extra):
     """``cfg`` as a cone render at ``rate`` with ``extra``'s "key=value,..." render overrides
     (validated as config overrides: a bad key or value is a one-line ConfigError)."""
-    sets = [f"render.{x.strip()}" for x in extra.split(",") if x.strip()]
-    d = cfg.with_render(method="cone", rate=rate).to_dict()
-    return config_from_dict(d, overrides=sets, source="--cone-set")
+    return cfg.with_render(method="cone", rate=rate).with_render_sets(extra, "--cone-set")
 
 
 def with_size(cfg, scene, size):

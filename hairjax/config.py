@@ -302,6 +302,13 @@ class Config:
         values the caller knows are valid (``config_from_dict`` checks user input)."""
         return dataclasses.replace(self, render=dataclasses.replace(self.render, **changes))
 
+    def with_render_sets(self, text: str, source: str) -> Config:
+        """This config with ``text``'s "key=value,..." ``[render]`` overrides, validated as
+        ``--set render.key=value`` is (a bad key or value is a one-line ConfigError naming
+        ``source``): for benchmark flags that take a list of render settings."""
+        sets = [f"render.{x.strip()}" for x in text.split(",") if x.strip()]
+        return config_from_dict(self.to_dict(), overrides=sets, source=source)
+
 
 def _plain(v):
     if isinstance(v, dict):
