@@ -29,7 +29,8 @@ AT (K+1-wide ops and an argmin, run under vmap on every step of every lane, thou
 % of steps find a hit: ~30% of the trace pass on straight.hair). The paper rule's cut-off is one
 scalar min; the exact rule's needs the k-th distance, so it keeps the k-list insert in the step.
 When any lane's buffer is full, the pool flushes all (``pool.Kernel.flush``: a pool-wide
-branch), and the rest is flushed once per ray after the walk (``finish``). Hits enter the list
+branch), and the rest is flushed once per ray after the walk (``finish``); both kernels share
+this machinery (``hairjax.traverse.hitbuffer``). Hits enter the list
 and AT in the order they were found, as with B = 0 (every hit inserted in its step, kept as the
 reference): the same operations on the same values, so lists, AT states and counters are
 bit-identical.
@@ -44,6 +45,7 @@ import jax.numpy as jnp
 
 from hairjax.geometry.aabb import safe_inv3
 from hairjax.render import at as atmod
+from hairjax.traverse import hitbuffer
 from hairjax.traverse.pool import Kernel
 from hairjax.traverse.prims import node_box_hit, prim_hit
 
@@ -52,6 +54,10 @@ FAR = 3.0e38  # "no cut-off yet": finite, so comparisons and products never make
 # trace pass): B = 8 and 16 both ~1.3-1.5x faster than B = 0 (paper rule), their difference
 # within the noise; 16 flushes less often (20 vs 65 flushes in ~2500 pool steps).
 HIT_BUFFER = 16
+
+
+# The lane fields a walk's result holds (``emit``), before the hit buffer's are added.
+RESULTS = ("frag_t", "frag_prim", "at", "tests", "overflow", "culled_full")
 
 
 class RayLane(NamedTuple):
@@ -115,17 +121,13 @@ def closest_kernel(tree, prims, origins, dirs, *, k=8, at_nodes=8, cutoff="paper
         at_new = atmod.at_insert(at_state, t, prims.tau(p))
         return jax.tree_util.tree_map(lambda a, b: jnp.where(hit, a, b), at_new, at_state)
 
-    def drain(ft, fp, overflow, at_state, buf_t, buf_prim, buf_n):
-        """The buffered hits, in found order, into AT (and the list, if it is not current)."""
-
-        def one(j, c):
-            ft, fp, overflow, at_state = c
-            hit, t, p = j < buf_n, buf_t[j], buf_prim[j]
-            if not list_in_step:
-                ft, fp, overflow = list_insert(ft, fp, overflow, hit, t, p)
-            return ft, fp, overflow, at_insert(at_state, hit, t, p)
-
-        return jax.lax.fori_loop(0, nbuf, one, (ft, fp, overflow, at_state))
+    def insert_buffered(s, hit, t, p):
+        """One buffered hit into AT (and the list, if it is not kept current in the step)."""
+        ft, fp, overflow = s["frag_t"], s["frag_prim"], s["overflow"]
+        if not list_in_step:
+            ft, fp, overflow = list_insert(ft, fp, overflow, hit, t, p)
+        return {"frag_t": ft, "frag_prim": fp, "overflow": overflow,
+                "at": at_insert(s["at"], hit, t, p)}
 
     def init(item):
         live = item >= 0
@@ -163,10 +165,7 @@ def closest_kernel(tree, prims, origins, dirs, *, k=8, at_nodes=8, cutoff="paper
         if nbuf == 0:
             at_state = at_insert(at_state, hit, t, p)
         else:  # the pool flushes a full buffer before the next step (flush_due)
-            put = hit & (jnp.arange(nbuf) == buf_n)
-            buf_t = jnp.where(put, t, buf_t)
-            buf_prim = jnp.where(put, p, buf_prim)
-            buf_n = buf_n + hit.astype(jnp.int32)
+            (buf_t, buf_prim), buf_n = hitbuffer.put((buf_t, buf_prim), buf_n, hit, (t, p))
         # ``tcut`` (carried): the paper rule's distance, or for the exact rule the opaque cut
         # alone; the exact rule's k-th distance ``kcut`` is read from the list each step.
         tcut = lane.tcut
@@ -221,35 +220,10 @@ def closest_kernel(tree, prims, origins, dirs, *, k=8, at_nodes=8, cutoff="paper
         return (lane.node >= num_nodes) & ~lane.pend_hit
 
     def emit(lane):
-        res = {
-            "frag_t": lane.frag_t,
-            "frag_prim": lane.frag_prim,
-            "at": lane.at,
-            "tests": lane.tests,
-            "overflow": lane.overflow,
-            "culled_full": lane.culled_full,
-        }
-        if nbuf:
-            res.update(buf_t=lane.buf_t, buf_prim=lane.buf_prim, buf_n=lane.buf_n)
-        return res
+        return {f: getattr(lane, f) for f in RESULTS}
 
     if nbuf == 0:
         return Kernel(init, step, done, emit)
-
-    def flush_due(lane):  # checked after every step; a step adds at most one hit
-        return lane.buf_n >= nbuf
-
-    def flush(lane):
-        ft, fp, overflow, at_state = drain(lane.frag_t, lane.frag_prim, lane.overflow, lane.at,
-                                           lane.buf_t, lane.buf_prim, lane.buf_n)
-        return lane._replace(frag_t=ft, frag_prim=fp, overflow=overflow, at=at_state,
-                             buf_n=jnp.int32(0))
-
-    def finish(res):
-        res = dict(res)
-        buf = res.pop("buf_t"), res.pop("buf_prim"), res.pop("buf_n")
-        ft, fp, overflow, at_state = drain(res["frag_t"], res["frag_prim"], res["overflow"],
-                                           res["at"], *buf)
-        return {**res, "frag_t": ft, "frag_prim": fp, "overflow": overflow, "at": at_state}
-
-    return Kernel(init, step, done, emit, flush_due, flush, finish)
+    return hitbuffer.buffered_kernel(
+        init, step, done, emit, state_fields=("frag_t", "frag_prim", "overflow", "at"),
+        buf_fields=("buf_t", "buf_prim"), insert=insert_buffered)

@@ -39,11 +39,15 @@ from hairjax.geometry.aabb import safe_inv3
 from hairjax.geometry.cone import Cone, cone_aabb, cone_obb
 from hairjax.geometry.coverage import cone_coverage_analytic, cone_coverage_rays5
 from hairjax.render import at as atmod
+from hairjax.traverse import hitbuffer
 from hairjax.traverse.closest import FAR, HIT_BUFFER
 from hairjax.traverse.pool import Kernel
 from hairjax.traverse.prims import leaf_obb
 
 END0, END1 = 1, 2  # bits of the strand-end flags: p0 / p1 is a strand end
+
+
+RESULTS = ("frag_t", "frag_prim", "frag_f", "at", "tests", "overflow", "culled_full")  # emit's
 
 
 class ConeLane(NamedTuple):
@@ -187,17 +191,13 @@ def cone_kernel(tree, prims, origins, axes, tan_half, *, k=8, at_nodes=8, cutoff
         at_new = atmod.at_insert(at_state, t, tau)
         return jax.tree_util.tree_map(lambda a, b: jnp.where(hit, a, b), at_new, at_state)
 
-    def drain(ft, fp, ff, overflow, at_state, buf_t, buf_prim, buf_f, buf_n):
-        """The buffered fragments, in found order, into AT (and the list unless current)."""
-
-        def one(j, c):
-            ft, fp, ff, overflow, at_state = c
-            hit, t, p, f = j < buf_n, buf_t[j], buf_prim[j], buf_f[j]
-            if not list_in_step:
-                ft, fp, ff, overflow = list_insert(ft, fp, ff, overflow, hit, t, p, f)
-            return ft, fp, ff, overflow, at_insert(at_state, hit, t, p, f)
-
-        return jax.lax.fori_loop(0, nbuf, one, (ft, fp, ff, overflow, at_state))
+    def insert_buffered(s, hit, t, p, f):
+        """One buffered fragment into AT (and the list, if it is not kept current)."""
+        ft, fp, ff, overflow = s["frag_t"], s["frag_prim"], s["frag_f"], s["overflow"]
+        if not list_in_step:
+            ft, fp, ff, overflow = list_insert(ft, fp, ff, overflow, hit, t, p, f)
+        return {"frag_t": ft, "frag_prim": fp, "frag_f": ff, "overflow": overflow,
+                "at": at_insert(s["at"], hit, t, p, f)}
 
     def init(item):
         live = item >= 0
@@ -238,10 +238,8 @@ def cone_kernel(tree, prims, origins, axes, tan_half, *, k=8, at_nodes=8, cutoff
         if nbuf == 0:
             at_state = at_insert(at_state, hit, t, p, f)
         else:  # the pool flushes a full buffer before the next step (flush_due)
-            put = hit & (jnp.arange(nbuf) == buf_n)
-            buf_t, buf_prim = jnp.where(put, t, buf_t), jnp.where(put, p, buf_prim)
-            buf_f = jnp.where(put, f, buf_f)
-            buf_n = buf_n + hit.astype(jnp.int32)
+            (buf_t, buf_prim, buf_f), buf_n = hitbuffer.put((buf_t, buf_prim, buf_f), buf_n,
+                                                            hit, (t, p, f))
         if cutoff == "paper":
             tcut = jnp.where(hit, jnp.minimum(lane.tcut, factor * t), lane.tcut)
         else:
@@ -309,42 +307,14 @@ def cone_kernel(tree, prims, origins, axes, tan_half, *, k=8, at_nodes=8, cutoff
         return (lane.node >= num_nodes) & ~lane.pend_hit
 
     def emit(lane):
-        res = {
-            "frag_t": lane.frag_t,
-            "frag_prim": lane.frag_prim,
-            "frag_f": lane.frag_f,
-            "at": lane.at,
-            "tests": lane.tests,
-            "overflow": lane.overflow,
-            "culled_full": lane.culled_full,
-        }
-        if nbuf:
-            res.update(buf_t=lane.buf_t, buf_prim=lane.buf_prim, buf_f=lane.buf_f,
-                       buf_n=lane.buf_n)
-        return res
+        return {f: getattr(lane, f) for f in RESULTS}
 
     if nbuf == 0:
         return Kernel(init, step, done, emit)
-
-    def flush_due(lane):  # checked after every step; a step adds at most one fragment
-        return lane.buf_n >= nbuf
-
-    def flush(lane):
-        ft, fp, ff, overflow, at_state = drain(lane.frag_t, lane.frag_prim, lane.frag_f,
-                                               lane.overflow, lane.at, lane.buf_t,
-                                               lane.buf_prim, lane.buf_f, lane.buf_n)
-        return lane._replace(frag_t=ft, frag_prim=fp, frag_f=ff, overflow=overflow,
-                             at=at_state, buf_n=jnp.int32(0))
-
-    def finish(res):
-        res = dict(res)
-        buf = res.pop("buf_t"), res.pop("buf_prim"), res.pop("buf_f"), res.pop("buf_n")
-        ft, fp, ff, overflow, at_state = drain(res["frag_t"], res["frag_prim"], res["frag_f"],
-                                               res["overflow"], res["at"], *buf)
-        return {**res, "frag_t": ft, "frag_prim": fp, "frag_f": ff, "overflow": overflow,
-                "at": at_state}
-
-    return Kernel(init, step, done, emit, flush_due, flush, finish)
+    return hitbuffer.buffered_kernel(
+        init, step, done, emit,
+        state_fields=("frag_t", "frag_prim", "frag_f", "overflow", "at"),
+        buf_fields=("buf_t", "buf_prim", "buf_f"), insert=insert_buffered)
 
 
 def fragment_points(prims, origins, axes, tan_half, frag_t, frag_prim, *, coverage,
