@@ -156,21 +156,8 @@ def test_mitsuba_image_orientation_matches_hairjax_camera(tmp_path):
         assert cols.size and abs(cols.mean() + 0.5 - 0.5 * (c0 + c1)) < 1.0
 
 
-def _bench_peer(monkeypatch, name="bench_peer"):
-    """An experiments/ script as a module (bench_peer, or ``name``)."""
-    import importlib.util
-    import os
-
-    # Its import sets XLA_FLAGS by default (host devices); keep this process's as it is.
-    monkeypatch.setenv("XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))
-    spec = importlib.util.spec_from_file_location(name, ROOT / "experiments" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_bench_peer_cone_set_rows_take_validated_render_settings(capsys, monkeypatch):
-    bench = _bench_peer(monkeypatch)
+def test_bench_peer_cone_set_rows_take_validated_render_settings(capsys, experiment_script):
+    bench = experiment_script("bench_peer")
     cfg = load_config(ROOT / "configs" / "default.toml")
     c = bench.cone_config(cfg, 2, "coverage=analytic, shadows=volume,fragments=32")
     r = c.render
@@ -184,8 +171,9 @@ def test_bench_peer_cone_set_rows_take_validated_render_settings(capsys, monkeyp
     assert "\n" not in err and "render.coverag: unknown key" in err
 
 
-def test_bench_cone_tuned_settings_are_validated_before_any_render(capsys, monkeypatch):
-    bench = _bench_peer(monkeypatch, "bench_cone")
+def test_bench_cone_tuned_settings_are_validated_before_any_render(capsys, monkeypatch,
+                                                                  experiment_script):
+    bench = experiment_script("bench_cone")
     cfg = load_config(ROOT / "configs" / "default.toml")
     assert bench.tuned_overrides(cfg, "cutoff=exact, fragments=32,shadow_min_weight=0.01") == {
         "cutoff": "exact", "fragments": 32, "shadow_min_weight": 0.01}
