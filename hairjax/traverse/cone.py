@@ -254,13 +254,10 @@ def cone_kernel(tree, prims, origins, axes, tan_half, *, k=8, at_nodes=8, cutoff
         o = (lane.o[0], lane.o[1], lane.o[2])
         d = (lane.d[0], lane.d[1], lane.d[2])
         inv = safe_inv3(d)
-        node = lane.node
-        found = jnp.bool_(False)
-        p = jnp.int32(0)
-        box_tests = jnp.int32(0)
-        culled = lane.culled_full
         full_now = fp[k - 1] >= 0
-        for _ in range(nodes_per_step):
+
+        def node_test(_, c):
+            node, found, p, box_tests, culled = c
             active = (node < num_nodes) & ~found
             i = jnp.minimum(node, num_nodes - 1)
             if cutoff == "paper":
@@ -273,10 +270,14 @@ def cone_kernel(tree, prims, origins, axes, tan_half, *, k=8, at_nodes=8, cutoff
                 culled = culled + (entered & ~box & full_now).astype(jnp.int32)
             prim = tree.prim[i]
             leaf = box & (prim >= 0)
-            found = found | leaf
-            p = jnp.where(leaf, prim, p)
-            node = jnp.where(active, jnp.where(box, i + 1, tree.skip[i]), node)
-            box_tests = box_tests + active.astype(jnp.int32)
+            return (jnp.where(active, jnp.where(box, i + 1, tree.skip[i]), node), found | leaf,
+                    jnp.where(leaf, prim, p), box_tests + active.astype(jnp.int32), culled)
+
+        # a loop, not a Python unroll: the node test (a cone-OBB test for a hybrid tree) is
+        # compiled once, not nodes_per_step times
+        node, found, p, box_tests, culled = jax.lax.fori_loop(
+            0, nodes_per_step, node_test,
+            (lane.node, jnp.bool_(False), jnp.int32(0), jnp.int32(0), lane.culled_full))
         ch = prim_coverage(prims, ends, p, o, d, lane.tan_a, coverage=coverage,
                            coverage_rule=coverage_rule, q=q, points=points)
         tests = lane.tests + jnp.stack([box_tests, found.astype(jnp.int32)])
