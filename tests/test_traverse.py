@@ -159,6 +159,25 @@ def test_shadow_walk_is_the_same_for_aabb_and_hybrid_leaves():
     assert (res["aabb"]["tests"][:, 1] > 0).sum() > R // 2  # and reach leaves
 
 
+def test_shadow_node_visits_per_step_change_no_bit():
+    # Several node visits per step (stopping at a leaf) before the step's one cylinder test:
+    # the same nodes in the same order, so the same transmittance and counters as one per step.
+    trees, prims, _, o, d = scene()
+    tmax = jnp.full((R,), 4.0, jnp.float32)
+    skip = jnp.asarray((np.arange(R) % E).astype(np.int32))
+    with pytest.raises(ValueError, match="nodes_per_step"):
+        shadow_kernel(trees["hybrid"], prims, jnp.asarray(o), jnp.asarray(d), tmax, skip,
+                      nodes_per_step=0)
+    res = {m: jax.tree_util.tree_map(np.asarray, jax.jit(lambda m=m: run(shadow_kernel(
+        trees["hybrid"], prims, jnp.asarray(o), jnp.asarray(d), tmax, skip, threshold=0.05,
+        nodes_per_step=m)))()) for m in (1, 3, 4)}
+    for m in (3, 4):
+        np.testing.assert_array_equal(res[m]["trans"], res[1]["trans"])
+        np.testing.assert_array_equal(res[m]["tests"], res[1]["tests"])
+    assert 0 < (res[1]["trans"] < 0.05).sum() < R  # some rays stop at the threshold, some not
+    assert (res[1]["tests"][:, 0] > 3 * res[1]["tests"][:, 1]).any()  # many visits per test
+
+
 def test_pool_with_fewer_items_than_capacity_leaves_zeros():
     trees, prims, _, o, d = scene()
     kern = closest_kernel(trees["aabb"], prims, jnp.asarray(o), jnp.asarray(d), k=K)

@@ -13,6 +13,16 @@ cone 2x2 at 128x128, the hybrid's transmittance pass took 1.5x the AABB tree's).
 keep their AABB test. So the walk, and its result, are the same for an AABB and a hybrid tree
 of the same topology (tests/test_traverse.py); the hybrid's OBBs serve the closest-k walks,
 where a leaf box compares its entry with the cut-off.
+
+A step makes up to ``nodes_per_step`` node visits, stopping at the first leaf, then one cylinder
+test (for that leaf). Under vmap every lane pays for the cylinder test on every step, while only
+~14% of a shadow ray's visits are leaves (default scene). The visits are a ``fori_loop``, not a
+Python unroll: unrolled (session 6) XLA:CPU fused the copies together and the pass ran no faster
+(1.0x at 2-3 visits); as a loop the node visit stays its own small body. The walk visits the
+same nodes in the same order, so the transmittance and the counters are bit-identical to one
+visit per step (tests/test_traverse.py). Measured on the default scene's 1.2M shadow rays
+(`/tmp/s7/shadow_ab.py`, session 7, median of 3): 3.55-3.89 s with one visit per step, 2.31-3.02
+s with 2, 2.49-2.79 s with 4 and 2.52 s with 8.
 """
 
 from __future__ import annotations
@@ -21,6 +31,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax import lax
 
 from hairjax.geometry.aabb import safe_inv3
 from hairjax.traverse.prims import node_aabb_hit, prim_hit
@@ -36,7 +47,12 @@ class ShadowLane(NamedTuple):
     tests: jax.Array  # [2] int32 (nodes visited, cylinder tests: leaves visited, origin excluded)
 
 
-def shadow_kernel(tree, prims, origins, dirs, tmaxs, skip_prims, *, threshold=0.05):
+# Node visits per step (module docstring); any value >= 1 gives the same result.
+NODES_PER_STEP = 4
+
+
+def shadow_kernel(tree, prims, origins, dirs, tmaxs, skip_prims, *, threshold=0.05,
+                  nodes_per_step=NODES_PER_STEP):
     """Kernel (init, step, done, emit) for shadow rays [R, 3] with per-ray tmax and origin prim.
 
     Why exclude the origin segment rather than offset the origin: an offset large enough for
@@ -44,6 +60,8 @@ def shadow_kernel(tree, prims, origins, dirs, tmaxs, skip_prims, *, threshold=0.
     rays skip neighbouring strands; excluding the segment it starts on is exact. Its strand
     neighbours at a joint are different segments and may still (correctly) shadow it.
     """
+    if nodes_per_step < 1:
+        raise ValueError(f"nodes_per_step must be >= 1, got {nodes_per_step}")
     num_nodes = tree.num_nodes
 
     def init(item):
@@ -60,21 +78,30 @@ def shadow_kernel(tree, prims, origins, dirs, tmaxs, skip_prims, *, threshold=0.
         )
 
     def step(lane):
-        active = lane.node < num_nodes
-        i = jnp.minimum(lane.node, num_nodes - 1)
         o = (lane.o[0], lane.o[1], lane.o[2])
         d = (lane.d[0], lane.d[1], lane.d[2])
-        box, _ = node_aabb_hit(tree, i, o, safe_inv3(d), lane.tmax)  # read by internal nodes
-        prim = tree.prim[i]
-        test = active & (prim >= 0) & (prim != lane.skip_prim)
+        inv = safe_inv3(d)
+
+        def visit(_, c):
+            node, at_leaf, prim, visits = c
+            active = (node < num_nodes) & ~at_leaf
+            i = jnp.minimum(node, num_nodes - 1)
+            box, _ = node_aabb_hit(tree, i, o, inv, lane.tmax)  # read by internal nodes
+            leaf = active & (tree.prim[i] >= 0)
+            nxt = jnp.where(box, i + 1, tree.skip[i])  # for a leaf both are i + 1
+            return (jnp.where(active, nxt, node), at_leaf | leaf,
+                    jnp.where(leaf, tree.prim[i], prim), visits + active.astype(jnp.int32))
+
+        node, _, prim, visits = lax.fori_loop(
+            0, nodes_per_step, visit, (lane.node, jnp.bool_(False), jnp.int32(-1), jnp.int32(0)))
+        test = (prim >= 0) & (prim != lane.skip_prim)
         p = jnp.maximum(prim, 0)
         hit, _ = prim_hit(prims, p, o, d, 0.0, lane.tmax)
         hit = hit & test
         trans = jnp.where(hit, lane.trans * prims.tau(p), lane.trans)
-        nxt = jnp.where(box, i + 1, tree.skip[i])  # for a leaf both are i + 1
-        nxt = jnp.where(trans < threshold, num_nodes, nxt)
-        tests = lane.tests + jnp.stack([active, test]).astype(jnp.int32)
-        return lane._replace(node=jnp.where(active, nxt, lane.node), trans=trans, tests=tests)
+        node = jnp.where(trans < threshold, num_nodes, node)
+        tests = lane.tests + jnp.stack([visits, test.astype(jnp.int32)])
+        return lane._replace(node=node, trans=trans, tests=tests)
 
     def done(lane):
         return lane.node >= num_nodes
