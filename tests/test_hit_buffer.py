@@ -97,3 +97,33 @@ def test_hit_buffer_must_not_be_negative():
         closest_kernel(tree, prims, o, d, hit_buffer=-1)
     with pytest.raises(ValueError, match="hit_buffer"):
         cone_kernel(tree, prims, o, d, tan, hit_buffer=-1)
+
+
+@pytest.mark.parametrize("spread", ["few", "many"])
+def test_final_drain_of_all_items_equals_each_items_drain(spread):
+    # ``drain_all`` inserts slot j only into the items holding a j-th entry (gathered when at
+    # most C / 8 do, else all under the mask). Against ``drain`` per item, with an insert that
+    # depends on the order (a running hash) and on ``ok`` (a count): "few" has most items with
+    # 0-2 entries (the gathered branch for most slots), "many" every item full (the masked one).
+    from hairjax.traverse.hitbuffer import drain, drain_all
+
+    rng = np.random.default_rng(5)
+    c, b = 200, 6
+    n = (rng.integers(0, 3, c) if spread == "few" else np.full(c, b)).astype(np.int32)
+    n[:3] = b  # a few full buffers in both cases
+    bufs = (jnp.asarray(rng.normal(size=(c, b)), jnp.float32),
+            jnp.asarray(rng.integers(0, 100, (c, b)), jnp.int32))
+    state = {"h": jnp.asarray(rng.normal(size=c), jnp.float32), "cnt": jnp.zeros(c, jnp.int32)}
+
+    def insert(s, ok, t, p):
+        h = jnp.where(ok, s["h"] * 1.5 + t - 0.25 * p, s["h"])
+        return {"h": h, "cnt": s["cnt"] + ok.astype(jnp.int32)}
+
+    got = jax.jit(lambda: drain_all(state, bufs, jnp.asarray(n), insert))()
+    want = jax.jit(lambda: jax.vmap(lambda s, b0, b1, m: drain(s, (b0, b1), m, insert))(
+        state, *bufs, jnp.asarray(n)))()
+    np.testing.assert_array_equal(np.asarray(got["cnt"]), n)
+    for f in state:
+        np.testing.assert_array_equal(np.asarray(got[f]), np.asarray(want[f]))
+    # the order matters to this insert: a reordered drain would not pass
+    assert not np.array_equal(np.asarray(got["h"])[:3], np.asarray(state["h"])[:3])

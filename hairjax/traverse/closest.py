@@ -29,7 +29,7 @@ AT (K+1-wide ops and an argmin, run under vmap on every step of every lane, thou
 % of steps find a hit: ~30% of the trace pass on straight.hair). The paper rule's cut-off is one
 scalar min; the exact rule's needs the k-th distance, so it keeps the k-list insert in the step.
 When any lane's buffer is full, the pool flushes all (``pool.Kernel.flush``: a pool-wide
-branch), and the rest is flushed once per ray after the walk (``finish``); both kernels share
+branch), and the rest is drained for all rays after the walks (``finish``); both kernels share
 this machinery (``hairjax.traverse.hitbuffer``). Hits enter the list
 and AT in the order they were found, as with B = 0 (every hit inserted in its step, kept as the
 reference): the same operations on the same values, so lists, AT states and counters are

@@ -3,13 +3,22 @@
 A step appends the hit it found to B slots of the lane (one masked write per buffer) instead of
 inserting it into AT and the k-list, whose K+1-wide updates would otherwise run on every step
 of every lane. The buffer is drained in found order: pool-wide when any lane's is full (the
-pool's ``flush_due`` / ``flush``), and once per item after its walk (``finish``). A drain runs
+pool's ``flush_due`` / ``flush``), and for every item after the walks (``finish``). A drain runs
 the kernel's own per-hit insert over all B slots (fixed trip count, slots past the count
 masked off), so the lists, AT states and counters are those of inserting each hit in its step.
+
+The final drain (``drain_all``) takes slot j only into the items that hold a j-th hit, gathered,
+when few do. Over every item at once it inserted B slots into each of them, nearly all masked
+off: on opaque straight.hair most rays end with a hit or two buffered, and that drain was 21% of
+the ray trace pass. Gathered, it took 208 -> ~89 ms of the pass's 952 -> 758 ms (summed over
+both devices, medians of 3 profiled renders, `experiments/profile_passes.py`;
+experiments/results/cpu/profile_ray_256.md). The items it skips are the ones the full drain
+masks, so the results are the same.
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from jax import lax
 
@@ -32,6 +41,32 @@ def drain(state, bufs, n, insert):
     return lax.fori_loop(0, bufs[0].shape[0], one, state)
 
 
+def drain_all(state, bufs, n, insert):
+    """``drain`` for a batch of items: ``state`` a dict of [C, ...] arrays, ``bufs`` [C, B]
+    arrays, ``n`` [C]. Slot j goes into the items holding a j-th entry: gathered, inserted and
+    scattered back when at most C / 8 of them do (a pool-wide branch), else into all C under
+    the mask, as ``drain`` does."""
+    num, slots = bufs[0].shape
+    width = max(1, num // 8)
+    vinsert = jax.vmap(insert)
+
+    def one(j, st):
+        ok = j < n
+        entry = tuple(lax.dynamic_index_in_dim(b, j, axis=1, keepdims=False) for b in bufs)
+
+        def few(st):
+            (idx,) = jnp.nonzero(ok, size=width, fill_value=num)
+            rows = jnp.minimum(idx, num - 1)  # a fill reads the last item and is dropped
+            got = vinsert(jax.tree_util.tree_map(lambda a: a[rows], st), idx < num,
+                          *(e[rows] for e in entry))
+            return jax.tree_util.tree_map(lambda a, b: a.at[idx].set(b, mode="drop"), st, got)
+
+        return lax.cond(jnp.sum(ok.astype(jnp.int32)) <= width, few,
+                        lambda st: vinsert(st, ok, *entry), st)
+
+    return lax.fori_loop(0, slots, one, state)
+
+
 def buffered_kernel(init, step, done, emit, *, state_fields, buf_fields, insert):
     """``pool.Kernel`` with the buffer's flush and finish, for a lane (a NamedTuple) holding
     ``state_fields`` (what a drain updates: the k-list, overflow, AT), ``buf_fields`` ([B]
@@ -40,10 +75,6 @@ def buffered_kernel(init, step, done, emit, *, state_fields, buf_fields, insert)
     dict`` inserts one buffered hit."""
     kept = (*buf_fields, "buf_n")
 
-    def take(get):
-        return drain({f: get(f) for f in state_fields}, tuple(get(f) for f in buf_fields),
-                     get("buf_n"), insert)
-
     def emit_buffered(lane):
         return {**emit(lane), **{f: getattr(lane, f) for f in kept}}
 
@@ -51,10 +82,13 @@ def buffered_kernel(init, step, done, emit, *, state_fields, buf_fields, insert)
         return lane.buf_n >= getattr(lane, buf_fields[0]).shape[0]
 
     def flush(lane):
-        return lane._replace(**take(lambda f: getattr(lane, f)), buf_n=jnp.int32(0))
+        drained = drain({f: getattr(lane, f) for f in state_fields},
+                        tuple(getattr(lane, f) for f in buf_fields), lane.buf_n, insert)
+        return lane._replace(**drained, buf_n=jnp.int32(0))
 
-    def finish(res):
-        drained = take(res.__getitem__)
+    def finish(res):  # all items at once: [C, ...]
+        drained = drain_all({f: res[f] for f in state_fields},
+                            tuple(res[f] for f in buf_fields), res["buf_n"], insert)
         return {**{f: v for f, v in res.items() if f not in kept}, **drained}
 
     return Kernel(init, step, done, emit_buffered, flush_due, flush, finish)

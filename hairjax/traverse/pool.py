@@ -6,7 +6,7 @@ once the lane is done), ``done(lane)`` and ``emit(lane) -> result pytree``. A ke
 work (``Kernel``'s optional ``flush_due``, ``flush``, ``finish``; the closest-k kernels' hit
 buffer) has it flushed for the whole pool at once, under a ``lax.cond`` whose predicate is
 pool-wide (any lane due), so the flush is a real branch, skipped on most steps; per lane it
-would be a select, paid on every step. ``finish`` runs once per item on the emitted results.
+would be a select, paid on every step. ``finish`` runs once, on all items' emitted results.
 
 ``run_pool`` keeps a fixed pool of lanes busy: every ``refill_every`` steps, lanes whose item is
 finished write their result and take the next item from the queue. A plain vmapped while_loop
@@ -35,7 +35,7 @@ class Kernel(NamedTuple):
     emit: Callable
     flush_due: Callable | None = None  # lane -> bool: its buffer must be flushed before a step
     flush: Callable | None = None  # lane -> lane, the buffer emptied into the lane's state
-    finish: Callable | None = None  # one item's emitted result -> final result (last flush)
+    finish: Callable | None = None  # all items' emitted results [C, ...] -> final (last flush)
 
 
 def _flusher(kern):
@@ -48,7 +48,7 @@ def _flusher(kern):
 
 
 def _finisher(kern):
-    return (lambda res: res) if kern.finish is None else jax.vmap(kern.finish)
+    return (lambda res: res) if kern.finish is None else kern.finish
 
 
 def _select(mask, new, old):
