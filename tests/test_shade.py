@@ -145,3 +145,35 @@ def test_composite_by_hand():
                                   np.stack([vis] * 2), np.stack([bg] * 2), jnp.ones(2))
     np.testing.assert_allclose(np.asarray(batched[1]), np.sum(colors * (alphas * vis)[:, None], 0)
                                + bg, rtol=1e-6)
+
+
+def test_point_colors_shades_only_real_points_and_does_not_depend_on_the_tile():
+    # ``passes.point_colors`` shades the real points in chunks: zero for empty slots, the same
+    # colour as shading the slot directly, and the same colour whatever the batch it is in (here
+    # slices of the samples: 2 chunks for all of them, 1 for a slice).
+    from hairjax.render import passes
+
+    rng = np.random.default_rng(0)
+    s, k, q = 448, 8, 4
+    pts = rng.normal(size=(s, k, q, 3)).astype(np.float32)
+    ok = rng.random((s, k, q)) < 0.3
+    tr = rng.random((s, k, q, 2)).astype(np.float32)
+    view = rng.normal(size=(s, 3)).astype(np.float32)
+    prim = rng.integers(0, 5, (s, k)).astype(np.int32)
+
+    def pcol(p, pr, t, v):
+        return jnp.stack([p[0] * t[0] + v[1] * p[2], p[1] * v[0] + t[1] * p[0],
+                          jnp.sqrt(jnp.abs(p[2])) * v[2] + pr])
+
+    f = jax.jit(lambda *a: passes.point_colors(pcol, *a))
+    got = np.asarray(f(view, prim, pts, ok, tr))
+    assert ok.sum() > passes.SHADE_CHUNK  # more than one chunk
+    assert (got[~ok] == 0).all()
+    want = np.stack([pts[..., 0] * tr[..., 0] + view[:, None, None, 1] * pts[..., 2],
+                     pts[..., 1] * view[:, None, None, 0] + tr[..., 1] * pts[..., 0],
+                     np.sqrt(np.abs(pts[..., 2])) * view[:, None, None, 2] + prim[:, :, None]],
+                    axis=-1)
+    np.testing.assert_allclose(got[ok], want[ok], rtol=1e-6, atol=1e-6)
+    for lo, hi in ((0, 64), (64, 320), (384, 448)):
+        part = np.asarray(f(view[lo:hi], prim[lo:hi], pts[lo:hi], ok[lo:hi], tr[lo:hi]))
+        np.testing.assert_array_equal(part, got[lo:hi])
