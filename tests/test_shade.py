@@ -151,7 +151,7 @@ def test_point_colors_shades_only_real_points_and_does_not_depend_on_the_tile():
     # ``passes.point_colors`` shades the real points in chunks: zero for empty slots, the same
     # colour as shading the slot directly, and the same colour whatever the batch it is in (here
     # slices of the samples: 2 chunks for all of them, 1 for a slice).
-    from hairjax.render import passes
+    from hairjax.render import passes, sparse
 
     rng = np.random.default_rng(0)
     s, k, q = 448, 8, 4
@@ -167,7 +167,7 @@ def test_point_colors_shades_only_real_points_and_does_not_depend_on_the_tile():
 
     f = jax.jit(lambda *a: passes.point_colors(pcol, *a))
     got = np.asarray(f(view, prim, pts, ok, tr))
-    assert ok.sum() > passes.SHADE_CHUNK  # more than one chunk
+    assert ok.sum() > sparse.CHUNK  # more than one chunk
     assert (got[~ok] == 0).all()
     want = np.stack([pts[..., 0] * tr[..., 0] + view[:, None, None, 1] * pts[..., 2],
                      pts[..., 1] * view[:, None, None, 0] + tr[..., 1] * pts[..., 0],

@@ -102,3 +102,16 @@ def test_one_tile_or_three_padded_ones_render_the_same_bits():
     assert one["tiles"] == 1 and three["tiles"] == 3
     np.testing.assert_array_equal(one["image"], three["image"])
     np.testing.assert_array_equal(one["tests"], three["tests"])
+
+
+def test_cone_tiles_render_the_same_bits():
+    # The cone's shading points are recomputed only for the kept fragments, in chunks
+    # (``render.sparse.map_where``); a fragment's points must not depend on its tile.
+    c = lambda **r: cfg(method="cone", cutoff="paper", **r)
+    scene = driver.prepare(c())
+    one = driver.render(c(tile_pixels=480), scene)
+    three = driver.render(c(tile_pixels=192), scene)
+    assert one["tiles"] == 1 and three["tiles"] == 3
+    assert one["alpha"].max() > 0.1  # hair in view
+    np.testing.assert_array_equal(one["image"], three["image"])
+    np.testing.assert_array_equal(one["tests"], three["tests"])

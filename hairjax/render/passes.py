@@ -22,6 +22,7 @@ import numpy as np
 
 from hairjax.render import at as atmod
 from hairjax.render import shade as shademod
+from hairjax.render import sparse
 from hairjax.traverse.anyhit import shadow_kernel
 from hairjax.traverse.closest import FAR
 from hairjax.traverse.pool import run_pool
@@ -144,38 +145,21 @@ def shading_pass(prims, lights, shading, view_dirs, frag_prim, frag_weight, frag
     return jax.vmap(sample)(frag_weight, frag_t, at_state, cols, point_ok, frag_vis)
 
 
-# Real shading points shaded per chunk (``point_colors``): a multiple of 64.
-SHADE_CHUNK = 4096
-
-
 def point_colors(point_color, view_dirs, frag_prim, points, point_ok, trans):
     """``point_color(p, prim, tr, view)`` [3] of every real shading point: [S, K, Q, 3], 0 where
     ``point_ok`` [S, K, Q] is False (the shading weighs those by 0).
 
-    Only the real points are shaded, SHADE_CHUNK at a time: gathered, shaded, scattered back.
-    Most slots are empty (6% are real on the default job's cone 2x2), and shading every slot in
-    place was ~77% of the shading pass (experiments/profile_passes.py). Each point's colour must
-    not depend on the tile it falls in (tests/test_render.py: the same image for any tile
-    size). The chunk body is therefore compiled alike for every tile: the index list always
-    holds one chunk more than the slots need, so the chunk's slice of it stays dynamic. Where
-    the list was exactly one chunk long, XLA folded the slice away, fused the shading
-    differently, and one tile size gave colours 1 ulp apart from another. Against shading every
-    slot in place, some colours round differently by up to 2.4e-7 (XLA's fusion, not the maths).
+    Only the real points are shaded (``sparse.map_where``): on the default job's cone 2x2 6% of
+    the slots are, and shading every slot in place was ~77% of the shading pass
+    (experiments/profile_passes.py).
     """
     s, k, q = point_ok.shape
     ok = point_ok.reshape(-1)
-    cap = ok.shape[0]
-    flat_p, flat_tr = points.reshape(-1, 3), trans.reshape(cap, -1)
+    flat_p, flat_tr = points.reshape(-1, 3), trans.reshape(ok.shape[0], -1)
     prim = jnp.maximum(frag_prim, 0).reshape(-1)
-    padded = (-(-cap // SHADE_CHUNK) + 1) * SHADE_CHUNK
-    (idx,) = jnp.nonzero(ok, size=padded, fill_value=cap)  # real slots first, then cap
 
-    def chunk(c, cols):
-        at = jax.lax.dynamic_slice(idx, (c * SHADE_CHUNK,), (SHADE_CHUNK,))
-        i = jnp.minimum(at, cap - 1)  # a fill shades the last slot and is dropped
-        got = jax.vmap(point_color)(flat_p[i], prim[i // q], flat_tr[i], view_dirs[i // (k * q)])
-        return cols.at[at].set(got, mode="drop")
+    def shade(i):
+        return jax.vmap(point_color)(flat_p[i], prim[i // q], flat_tr[i], view_dirs[i // (k * q)])
 
-    chunks = (jnp.sum(ok.astype(jnp.int32)) + SHADE_CHUNK - 1) // SHADE_CHUNK
-    cols = jax.lax.fori_loop(0, chunks, chunk, jnp.zeros((cap, 3), jnp.float32))
+    cols = sparse.map_where(ok, shade, jnp.zeros((ok.shape[0], 3), jnp.float32))
     return cols.reshape(s, k, q, 3)

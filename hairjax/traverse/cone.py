@@ -39,6 +39,7 @@ from hairjax.geometry.aabb import safe_inv3
 from hairjax.geometry.cone import Cone, cone_aabb, cone_obb
 from hairjax.geometry.coverage import cone_coverage_analytic, cone_coverage_rays5
 from hairjax.render import at as atmod
+from hairjax.render import sparse
 from hairjax.traverse import hitbuffer
 from hairjax.traverse.closest import FAR, HIT_BUFFER
 from hairjax.traverse.pool import Kernel
@@ -322,8 +323,8 @@ def fragment_points(prims, origins, axes, tan_half, frag_t, frag_prim, *, covera
                     coverage_rule, q, points="spiral"):
     """Shading points of the kept fragments: (points [C, k, q, 3], ok [C, k, q]).
 
-    Recomputes each kept fragment's ``ConeHit`` (the same function the walk ran) and takes its
-    valid slots. Empty slots, and invalid points, get the apex (no huge numbers reach the shading
+    Recomputes each kept fragment's ``ConeHit`` (the same function the walk ran; only for the
+    kept ones, ``render.sparse.map_where``) and takes its valid slots. Empty slots, and invalid points, get the apex (no huge numbers reach the shading
     maths) with ok False. Should a recomputation disagree with the walk at a rounding edge and
     give no valid point for a kept fragment, slot 0 is the axis point at the fragment's depth.
     """
@@ -344,6 +345,16 @@ def fragment_points(prims, origins, axes, tan_half, frag_t, frag_prim, *, covera
         pts = jnp.where(ok[:, None], pts, o[None, :])
         return pts, ok
 
-    per_cone = jax.vmap(one, in_axes=(None, None, None, 0, 0))
-    return jax.vmap(per_cone)(origins, axes, tan_half, frag_t, frag_prim)
+    # Only the kept fragments are recomputed (``sparse.map_where``: 12% of the slots on the
+    # default job's cone 2x2); an empty slot's points are the apex, not ok, as ``one`` gives.
+    c, k = frag_prim.shape
+    flat_t, flat_prim = frag_t.reshape(-1), frag_prim.reshape(-1)
+
+    def kept(i):
+        cone = i // k
+        return jax.vmap(one)(origins[cone], axes[cone], tan_half[cone], flat_t[i], flat_prim[i])
+
+    apex = jnp.broadcast_to(origins[:, None, None, :], (c, k, q, 3)).reshape(c * k, q, 3)
+    pts, ok = sparse.map_where(flat_prim >= 0, kept, (apex, jnp.zeros((c * k, q), jnp.bool_)))
+    return pts.reshape(c, k, q, 3), ok.reshape(c, k, q)
 
