@@ -324,9 +324,10 @@ def fragment_points(prims, origins, axes, tan_half, frag_t, frag_prim, *, covera
     """Shading points of the kept fragments: (points [C, k, q, 3], ok [C, k, q]).
 
     Recomputes each kept fragment's ``ConeHit`` (the same function the walk ran; only for the
-    kept ones, ``render.sparse.map_where``) and takes its valid slots. Empty slots, and invalid points, get the apex (no huge numbers reach the shading
-    maths) with ok False. Should a recomputation disagree with the walk at a rounding edge and
-    give no valid point for a kept fragment, slot 0 is the axis point at the fragment's depth.
+    kept ones, ``render.sparse.map_where``) and takes its valid slots. Empty slots, and invalid
+    points, get the apex (no huge numbers reach the shading maths) with ok False. Should a
+    recomputation disagree with the walk at a rounding edge and give no valid point for a kept
+    fragment, slot 0 is the axis point at the fragment's depth.
     """
     ends = strand_ends(prims) if coverage == "analytic" else None
 
