@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from hairjax.render import sparse
 from hairjax.traverse.pool import Kernel
 
 
@@ -43,9 +44,9 @@ def drain(state, bufs, n, insert):
 
 def drain_all(state, bufs, n, insert):
     """``drain`` for a batch of items: ``state`` a dict of [C, ...] arrays, ``bufs`` [C, B]
-    arrays, ``n`` [C]. Slot j goes into the items holding a j-th entry: gathered, inserted and
-    scattered back when at most C / 8 of them do (a pool-wide branch), else into all C under
-    the mask, as ``drain`` does."""
+    arrays, ``n`` [C]. Slot j goes into the items holding a j-th entry (``sparse.map_where``)
+    when at most C / 8 of them do (a pool-wide branch), else into all C under the mask, as
+    ``drain`` does."""
     num, slots = bufs[0].shape
     width = max(1, num // 8)
     vinsert = jax.vmap(insert)
@@ -55,11 +56,11 @@ def drain_all(state, bufs, n, insert):
         entry = tuple(lax.dynamic_index_in_dim(b, j, axis=1, keepdims=False) for b in bufs)
 
         def few(st):
-            (idx,) = jnp.nonzero(ok, size=width, fill_value=num)
-            rows = jnp.minimum(idx, num - 1)  # a fill reads the last item and is dropped
-            got = vinsert(jax.tree_util.tree_map(lambda a: a[rows], st), idx < num,
-                          *(e[rows] for e in entry))
-            return jax.tree_util.tree_map(lambda a, b: a.at[idx].set(b, mode="drop"), st, got)
+            def take(rows):
+                return vinsert(jax.tree_util.tree_map(lambda a: a[rows], st), ok[rows],
+                               *(e[rows] for e in entry))
+
+            return sparse.map_where(ok, take, st)
 
         return lax.cond(jnp.sum(ok.astype(jnp.int32)) <= width, few,
                         lambda st: vinsert(st, ok, *entry), st)
