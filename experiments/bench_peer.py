@@ -28,6 +28,8 @@ compiling call; ratios are hairjax / Mitsuba from this one run (the machine is n
   scene.transparency=0`` measures its RMS against the 16x16 reference on the same opaque hair
   (session 6, opaque straight.hair at 256x256: no cone setting reaches it at 2x2; the tuned
   analytic cone does at 4x4; experiments/results/cpu/cone_opaque_256.md).
+* hairjax's BVH is --bvh for both scenes (default "aabb", the config default: the faster tree
+  to render, as the paper's Table 5 found; straight_real.toml's own "hybrid" is overridden).
 * geometry: IoU of the alpha > 0.5 masks and mean |alpha difference| at --iou-size, hairjax ray
   (--iou-rate) and cone against Mitsuba at iou-rate^2 spp, and Mitsuba seed 0 vs seed 1 at the
   same spp as the noise floor.
@@ -94,7 +96,7 @@ def scene_config(args, which, tmp):
     write_hair(hair_path, hair)
     d = base.to_dict()
     d["scene"] = {"file": str(hair_path), "radius_factor": base.scene.radius_factor}
-    d["render"] = {**d["render"], "method": "ray", "rate": args.ref_rate}
+    d["render"] = {**d["render"], "method": "ray", "rate": args.ref_rate, "bvh": args.bvh}
     cfg = config_from_dict(d, overrides=size)
     return cfg, hair, label
 
@@ -322,6 +324,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cone-set", action="append", default=[], metavar="KEY=VALUE,...",
                     help="an extra cone row with these render settings, e.g. 'coverage=analytic,"
                     "shadows=volume', or 'rate=4,...' for another rate (repeatable)")
+    ap.add_argument("--bvh", default="aabb", choices=("aabb", "hybrid"),
+                    help="hairjax's BVH for both scenes (aabb: its faster one, the config default)")
     ap.add_argument("--spp", type=int, default=256, help="Mitsuba samples per pixel (256)")
     ap.add_argument("--repeat", type=int, default=3, help="median of this many runs (3)")
     ap.add_argument("--variants", nargs="+", default=["llvm_ad_rgb", "scalar_rgb"])
@@ -355,7 +359,8 @@ def main(argv=None) -> int:
 
     print(f"# bench_peer {'quick' if q else 'full'}: mitsuba {mi.__version__}, jax "
           f"{jax.__version__} on {jax.device_count()} {jax.default_backend()} device(s), "
-          f"{os.cpu_count()} CPUs; opaque hair on both; {args.variants}", flush=True)
+          f"{os.cpu_count()} CPUs; opaque hair on both; {args.variants}; hairjax bvh "
+          f"{args.bvh}", flush=True)
     results = []
     t0 = time.perf_counter()
     try:

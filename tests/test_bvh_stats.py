@@ -118,9 +118,14 @@ def test_cli_bvh_json(capsys):
     for k in ("nodes", "leaves", "obb_leaves", "bytes", "sah_lbvh", "sah_trbvh", "build_seconds",
               "depth_max", "depth_mean"):
         assert k in rec, k
-    assert rec["variant"] == "hybrid"  # the config default, render.bvh
+    assert rec["variant"] == "aabb"  # the config default, render.bvh
     assert (rec["leaves"], rec["nodes"], rec["rounds"]) == (300, 599, 2)
     assert set(rec["build_seconds"]) == {"first", "steady"}
+    assert rec["obb_leaves"] == 0 and "obb" not in rec["build_seconds"]["steady"]  # no OBB pass
+    code, out, _ = run(capsys, "bvh", "straight", "--scale", SCALE, "--json", "--set",
+                       "render.trbvh_rounds=2", "--set", "render.bvh=hybrid")
+    rec = json.loads(out)
+    assert code == 0 and rec["variant"] == "hybrid" and rec["obb_leaves"] > 0
     assert "obb" in rec["build_seconds"]["steady"]
 
 

@@ -44,7 +44,7 @@ def test_empty_file_gives_the_documented_defaults(tmp_path):
     assert cfg.scene.procedural == "straight" and cfg.scene.file is None
     assert cfg.scene.radius_factor == 0.4
     assert cfg.camera.auto is True and cfg.camera.view == "back" and cfg.camera.fov == 40.0
-    assert (cfg.render.method, cfg.render.rate, cfg.render.bvh) == ("cone", 4, "hybrid")
+    assert (cfg.render.method, cfg.render.rate, cfg.render.bvh) == ("cone", 4, "aabb")
     r = cfg.render
     assert (r.fragments, r.at_nodes, r.cutoff, r.cutoff_factor) == (8, 8, "paper", 1.13)
     assert (r.shadow_threshold, r.obb_factor, r.trbvh_rounds) == (0.05, 15.0, 3)

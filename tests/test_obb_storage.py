@@ -164,7 +164,7 @@ def test_cone_fragments_are_identical():
 def test_render_images_are_identical():
     base = {"scene": {"procedural": "straight", "scale": 0.02},
             "image": {"width": 16, "height": 16},
-            "render": {"method": "cone", "rate": 2, "lanes": 128}}
+            "render": {"method": "cone", "rate": 2, "lanes": 128, "bvh": "hybrid"}}
     outs = {}
     for s in hybrid.STORAGES:
         cfg = config_from_dict({**base, "render": {**base["render"], "obb_storage": s}})
@@ -182,7 +182,8 @@ def test_render_images_are_identical():
 
 def test_derived_tree_shares_the_render_prims():
     """The renderer's derived tree references its Prims' buffers: no second copy."""
-    cfg = config_from_dict({"scene": {"procedural": "straight", "scale": 0.002}})
+    cfg = config_from_dict({"scene": {"procedural": "straight", "scale": 0.002},
+                            "render": {"bvh": "hybrid"}})
     sc = driver.prepare(cfg)
     assert sc.tree.storage == "derived"
     assert sc.tree.seg_p0 is sc.prims.p0 and sc.tree.seg_p1 is sc.prims.p1
