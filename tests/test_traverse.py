@@ -178,6 +178,27 @@ def test_shadow_node_visits_per_step_change_no_bit():
     assert (res[1]["tests"][:, 0] > 3 * res[1]["tests"][:, 1]).any()  # many visits per test
 
 
+@pytest.mark.parametrize("variant", ["aabb", "hybrid"])
+@pytest.mark.parametrize("cutoff", ["paper", "exact"])
+def test_closest_visits_per_step_change_no_bit(variant, cutoff):
+    # Several node visits per step, stopping at a leaf whose box is hit, before the step's one
+    # cylinder test: the same nodes in the same order with the same cut-offs, so the same lists,
+    # AT states and counters as one visit per step.
+    trees, prims, _, o, d = scene()
+    with pytest.raises(ValueError, match="visits_per_step"):
+        closest_kernel(trees[variant], prims, jnp.asarray(o), jnp.asarray(d), visits_per_step=0)
+    res = {v: jax.tree_util.tree_map(np.asarray, jax.jit(lambda v=v: run(closest_kernel(
+        trees[variant], prims, jnp.asarray(o), jnp.asarray(d), k=2, cutoff=cutoff,
+        visits_per_step=v)))()) for v in (1, 3, 4)}  # k = 2: the exact rule's list fills
+    for v in (3, 4):
+        for a, b in zip(jax.tree_util.tree_leaves(res[v]), jax.tree_util.tree_leaves(res[1])):
+            np.testing.assert_array_equal(a, b)
+    tests = res[1]["tests"]
+    assert (tests[:, 0] > 3 * tests[:, 1]).any() and tests[:, 1].sum() > 0  # many visits per leaf
+    if cutoff == "exact":
+        assert res[1]["culled_full"].sum() > 0  # the counter the visit loop carries is exercised
+
+
 def test_pool_with_fewer_items_than_capacity_leaves_zeros():
     trees, prims, _, o, d = scene()
     kern = closest_kernel(trees["aabb"], prims, jnp.asarray(o), jnp.asarray(d), k=K)

@@ -8,21 +8,22 @@ import jax
 import jax.numpy as jnp
 
 from hairjax.camera import tile_rays
-from hairjax.traverse.closest import HIT_BUFFER, closest_kernel
+from hairjax.traverse.closest import HIT_BUFFER, VISITS_PER_STEP, closest_kernel
 from hairjax.traverse.pool import run_plain, run_pool
 
 
 @functools.partial(
     jax.jit,
     static_argnames=("rate", "k", "at_nodes", "cutoff", "factor", "lanes", "refill_every",
-                     "plain", "hit_buffer", "opaque_cut"),
+                     "plain", "hit_buffer", "opaque_cut", "visits_per_step"),
 )
 def ray_trace_pass(tree, prims, cam, px, py, seed, *, rate, k, at_nodes, cutoff, factor, lanes,
-                   refill_every, plain=False, hit_buffer=HIT_BUFFER, opaque_cut=True):
+                   refill_every, plain=False, hit_buffer=HIT_BUFFER, opaque_cut=True,
+                   visits_per_step=VISITS_PER_STEP):
     """Fragments of the rate x rate jittered rays of pixels ``px, py`` [P].
 
-    ``hit_buffer``, ``opaque_cut``: see ``closest_kernel`` (speed knobs that leave the image as
-    it is; 0 and False are the references the tests compare them with).
+    ``hit_buffer``, ``opaque_cut``, ``visits_per_step``: see ``closest_kernel`` (speed knobs that
+    leave the image as it is; 0, False and 1 are the references the tests compare them with).
 
     Returns a dict of per-sample arrays (S = P * rate^2 samples, pixel-major): ``dirs`` [S, 3],
     ``frag_t``/``frag_prim``/``frag_weight`` [S, K], ``at`` state, ``points`` [S, K, 1, 3],
@@ -33,7 +34,8 @@ def ray_trace_pass(tree, prims, cam, px, py, seed, *, rate, k, at_nodes, cutoff,
     num = dirs.shape[0]
     origins = jnp.broadcast_to(origin[None, :], (num, 3))
     kernel = closest_kernel(tree, prims, origins, dirs, k=k, at_nodes=at_nodes, cutoff=cutoff,
-                            factor=factor, hit_buffer=hit_buffer, opaque_cut=opaque_cut)
+                            factor=factor, hit_buffer=hit_buffer, opaque_cut=opaque_cut,
+                            visits_per_step=visits_per_step)
     if plain:
         res = run_plain(kernel, num, num)
     else:

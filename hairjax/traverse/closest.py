@@ -34,6 +34,20 @@ this machinery (``hairjax.traverse.hitbuffer``). Hits enter the list
 and AT in the order they were found, as with B = 0 (every hit inserted in its step, kept as the
 reference): the same operations on the same values, so lists, AT states and counters are
 bit-identical.
+
+Visits per step (``visits_per_step = V``, default 4): a step makes up to V node visits in a
+``fori_loop`` and stops at the first leaf whose box is hit; that leaf's cylinder test ends the
+step. Only a hit moves the cut-offs, so the walk visits the same nodes in the same order with
+the same cut-offs as one visit per step, and the results are bit-identical
+(tests/test_traverse.py). The loop's body is the box test alone, a few fusions; a whole step is
+~50 (the cylinder test, the buffered insert, the cut-off updates). Opaque straight.hair spends
+~56 visits per ray for ~6 leaf hits (AABB tree), so most steps were a box test paying for a
+step. Measured (session 9, `/tmp/s9/vps.py`, the trace pass at 256x256, one ray per pixel, one
+device, medians of 3-5 alternating runs): opaque, AABB 1 -> 4 visits 0.34-0.39 -> 0.26-0.30 s,
+hybrid 0.54 -> 0.32 s; the file's transparency, paper rule 1.50 -> 1.13 s, exact rule 0.92 ->
+0.66 s. 8 visits were no faster than 4, and 16 slower. Session 8 had timed a loop like this one
+on 16,384 rays as no faster (1 visit 225-324 ms, 4 visits 198-294 ms, a noisier host); these
+whole-image runs agree with each other in all four settings.
 """
 
 from __future__ import annotations
@@ -42,6 +56,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax import lax
 
 from hairjax.geometry.aabb import safe_inv3
 from hairjax.render import at as atmod
@@ -54,6 +69,8 @@ FAR = 3.0e38  # "no cut-off yet": finite, so comparisons and products never make
 # trace pass): B = 8 and 16 both ~1.3-1.5x faster than B = 0 (paper rule), their difference
 # within the noise; 16 flushes less often (20 vs 65 flushes in ~2500 pool steps).
 HIT_BUFFER = 16
+# Node visits per step (module docstring); any value >= 1 gives the same result.
+VISITS_PER_STEP = 4
 
 
 # The lane fields a walk's result holds (``emit``), before the hit buffer's are added.
@@ -92,15 +109,18 @@ def insert_sorted(ts, ids, t, prim, ok):
 
 
 def closest_kernel(tree, prims, origins, dirs, *, k=8, at_nodes=8, cutoff="paper", factor=1.13,
-                   hit_buffer=HIT_BUFFER, opaque_cut=True):
+                   hit_buffer=HIT_BUFFER, opaque_cut=True, visits_per_step=VISITS_PER_STEP):
     """Kernel (``pool.Kernel``) for the rays ``origins, dirs`` [R, 3].
 
     ``hit_buffer`` (static): hits buffered per lane before AT sees them (module docstring);
     0 inserts every hit in its step (the reference). Any value gives the same result.
     ``opaque_cut`` (static): cull behind the nearest opaque hit found (module docstring); False
     is the reference the tests compare it with. Off by itself where no segment is opaque.
+    ``visits_per_step`` (static): node visits per step (module docstring); 1 is the reference.
     """
     num_nodes = tree.num_nodes
+    if visits_per_step < 1:
+        raise ValueError(f"visits_per_step must be >= 1, got {visits_per_step}")
     if cutoff not in ("paper", "exact"):
         raise ValueError(f"cutoff must be 'paper' or 'exact', not {cutoff!r}")
     if hit_buffer < 0:
@@ -174,31 +194,44 @@ def closest_kernel(tree, prims, origins, dirs, *, k=8, at_nodes=8, cutoff="paper
         if opaque_cut:
             tcut = jnp.where(hit & prims.is_opaque(p), jnp.minimum(tcut, t), tcut)
 
-        active = lane.node < num_nodes
-        i = jnp.minimum(lane.node, num_nodes - 1)
         o = (lane.o[0], lane.o[1], lane.o[2])
         d = (lane.d[0], lane.d[1], lane.d[2])
-        if cutoff == "paper":
-            box, _ = node_box_hit(tree, i, o, d, safe_inv3(d), tcut)
-            box = box & active
-            culled_full = lane.culled_full
-        else:
+        inv = safe_inv3(d)
+        if cutoff == "exact":
             full = fp[k - 1] >= 0
             kcut = jnp.where(full, ft[k - 1], FAR)
-            entered, t_enter = node_box_hit(tree, i, o, d, safe_inv3(d), FAR)
-            entered = entered & active
-            box = entered & (t_enter <= jnp.minimum(kcut, tcut))
-            # Only what the k-th distance culls counts: behind an opaque hit nothing is visible.
-            cut = entered & ~box & full & (t_enter <= tcut)
-            culled_full = lane.culled_full + cut.astype(jnp.int32)
-        prim = tree.prim[i]
-        test = box & (prim >= 0)
-        p = jnp.maximum(prim, 0)
+
+        def visit(_, c):
+            # One node's box; the walk stops AT a leaf whose box is hit (its cylinder is tested
+            # below, once per step). tcut and kcut cannot change inside: only a hit moves them.
+            node, at_leaf, visits, culled = c
+            active = (node < num_nodes) & ~at_leaf
+            i = jnp.minimum(node, num_nodes - 1)
+            if cutoff == "paper":
+                box, _ = node_box_hit(tree, i, o, d, inv, tcut)
+                box = box & active
+            else:
+                entered, t_enter = node_box_hit(tree, i, o, d, inv, FAR)
+                entered = entered & active
+                box = entered & (t_enter <= jnp.minimum(kcut, tcut))
+                # Only what the k-th distance culls counts: behind an opaque hit nothing is
+                # visible.
+                cut = entered & ~box & full & (t_enter <= tcut)
+                culled = culled + cut.astype(jnp.int32)
+            leaf = box & (tree.prim[i] >= 0)
+            nxt = jnp.where(leaf, i, jnp.where(box, i + 1, tree.skip[i]))
+            return (jnp.where(active, nxt, node), at_leaf | leaf,
+                    visits + active.astype(jnp.int32), culled)
+
+        node, test, visits, culled_full = lax.fori_loop(
+            0, visits_per_step, visit, (lane.node, jnp.bool_(False), jnp.int32(0),
+                                        lane.culled_full))
+        i = jnp.minimum(node, num_nodes - 1)
+        p = jnp.maximum(tree.prim[i], 0)
         hit, t = prim_hit(prims, p, o, d, 0.0, FAR)
-        nxt = jnp.where(box, i + 1, tree.skip[i])
-        tests = lane.tests + jnp.stack([active, test]).astype(jnp.int32)
+        tests = lane.tests + jnp.stack([visits, test.astype(jnp.int32)])
         return RayLane(
-            node=jnp.where(active, nxt, lane.node),
+            node=jnp.where(test, i + 1, node),
             o=lane.o,
             d=lane.d,
             tcut=tcut,
