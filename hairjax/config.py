@@ -206,8 +206,8 @@ class RenderConfig:
     rate: int | None = _f(None, _int(1, 32), "N for NxN super-sampling (default 16 for ray, 4 for "
                           "cone; cone allows 1..8, the paper uses 1..6)")
     # "aabb" by default: the hybrid is slower to render (the paper's Table 5: 0.71-0.78x on its
-    # GPU; here a walk tests an OBB leaf's box and its cylinder, since under vmap a step runs
-    # both: README, "AABB leaves by default"), and the Tables 2-4 runners use AABB too.
+    # GPU; under vmap a step computes a cylinder test whether or not the leaf's box was hit:
+    # README, "AABB leaves by default"), and the Tables 2-4 runners use AABB too.
     bvh: str = _f("aabb", _choice("aabb", "hybrid"), "BVH leaves: AABBs only, or AABB/OBB mix "
                   "(the paper's hybrid: fewer primitive tests, slower renders)")
     seed: int = _f(0, _int(0, 2**31 - 1), "seed of the sub-pixel jitter")
