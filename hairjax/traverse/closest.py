@@ -56,13 +56,12 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax import lax
 
 from hairjax.geometry.aabb import safe_inv3
 from hairjax.render import at as atmod
 from hairjax.traverse import hitbuffer
 from hairjax.traverse.pool import Kernel
-from hairjax.traverse.prims import node_box_hit, prim_hit
+from hairjax.traverse.prims import node_box_hit, prim_hit, walk_to_leaf
 
 FAR = 3.0e38  # "no cut-off yet": finite, so comparisons and products never make NaN
 # Default hit-buffer size. Measured (straight.hair, 128x128, one ray per pixel, CPU time of the
@@ -201,37 +200,20 @@ def closest_kernel(tree, prims, origins, dirs, *, k=8, at_nodes=8, cutoff="paper
             full = fp[k - 1] >= 0
             kcut = jnp.where(full, ft[k - 1], FAR)
 
-        def visit(_, c):
-            # One node's box; the walk stops AT a leaf whose box is hit (its cylinder is tested
-            # below, once per step). tcut and kcut cannot change inside: only a hit moves them.
-            node, at_leaf, visits, culled = c
-            active = (node < num_nodes) & ~at_leaf
-            i = jnp.minimum(node, num_nodes - 1)
+        def box_test(i):
             if cutoff == "paper":
-                box, _ = node_box_hit(tree, i, o, d, inv, tcut)
-                box = box & active
-            else:
-                entered, t_enter = node_box_hit(tree, i, o, d, inv, FAR)
-                entered = entered & active
-                box = entered & (t_enter <= jnp.minimum(kcut, tcut))
-                # Only what the k-th distance culls counts: behind an opaque hit nothing is
-                # visible.
-                cut = entered & ~box & full & (t_enter <= tcut)
-                culled = culled + cut.astype(jnp.int32)
-            leaf = box & (tree.prim[i] >= 0)
-            nxt = jnp.where(leaf, i, jnp.where(box, i + 1, tree.skip[i]))
-            return (jnp.where(active, nxt, node), at_leaf | leaf,
-                    visits + active.astype(jnp.int32), culled)
+                return node_box_hit(tree, i, o, d, inv, tcut)[0], jnp.bool_(False)
+            entered, t_enter = node_box_hit(tree, i, o, d, inv, FAR)
+            box = entered & (t_enter <= jnp.minimum(kcut, tcut))
+            # Only what the k-th distance culls counts: behind an opaque hit nothing is visible.
+            return box, entered & ~box & full & (t_enter <= tcut)
 
-        node, test, visits, culled_full = lax.fori_loop(
-            0, visits_per_step, visit, (lane.node, jnp.bool_(False), jnp.int32(0),
-                                        lane.culled_full))
-        i = jnp.minimum(node, num_nodes - 1)
-        p = jnp.maximum(tree.prim[i], 0)
+        node, test, p, visits, culled_full = walk_to_leaf(tree, lane.node, visits_per_step,
+                                                          box_test, lane.culled_full)
         hit, t = prim_hit(prims, p, o, d, 0.0, FAR)
         tests = lane.tests + jnp.stack([visits, test.astype(jnp.int32)])
         return RayLane(
-            node=jnp.where(test, i + 1, node),
+            node=node,
             o=lane.o,
             d=lane.d,
             tcut=tcut,

@@ -43,7 +43,7 @@ from hairjax.render import sparse
 from hairjax.traverse import hitbuffer
 from hairjax.traverse.closest import FAR, HIT_BUFFER
 from hairjax.traverse.pool import Kernel
-from hairjax.traverse.prims import leaf_obb
+from hairjax.traverse.prims import leaf_obb, walk_to_leaf
 
 END0, END1 = 1, 2  # bits of the strand-end flags: p0 / p1 is a strand end
 
@@ -257,28 +257,16 @@ def cone_kernel(tree, prims, origins, axes, tan_half, *, k=8, at_nodes=8, cutoff
         inv = safe_inv3(d)
         full_now = fp[k - 1] >= 0
 
-        def node_test(_, c):
-            node, found, p, box_tests, culled = c
-            active = (node < num_nodes) & ~found
-            i = jnp.minimum(node, num_nodes - 1)
+        def box_test(i):
             if cutoff == "paper":
-                box, _ = node_cone_hit(tree, i, o, d, inv, lane.tan_a, tcut)
-                box = box & active
-            else:  # as closest_kernel: count what the exact cut-off culls beyond a full list
-                entered, t_enter = node_cone_hit(tree, i, o, d, inv, lane.tan_a, FAR)
-                entered = entered & active
-                box = entered & (t_enter <= tcut)
-                culled = culled + (entered & ~box & full_now).astype(jnp.int32)
-            prim = tree.prim[i]
-            leaf = box & (prim >= 0)
-            return (jnp.where(active, jnp.where(box, i + 1, tree.skip[i]), node), found | leaf,
-                    jnp.where(leaf, prim, p), box_tests + active.astype(jnp.int32), culled)
+                return node_cone_hit(tree, i, o, d, inv, lane.tan_a, tcut)[0], jnp.bool_(False)
+            # as closest_kernel: count what the exact cut-off culls beyond a full list
+            entered, t_enter = node_cone_hit(tree, i, o, d, inv, lane.tan_a, FAR)
+            box = entered & (t_enter <= tcut)
+            return box, entered & ~box & full_now
 
-        # a loop, not a Python unroll: the node test (a cone-OBB test for a hybrid tree) is
-        # compiled once, not nodes_per_step times
-        node, found, p, box_tests, culled = jax.lax.fori_loop(
-            0, nodes_per_step, node_test,
-            (lane.node, jnp.bool_(False), jnp.int32(0), jnp.int32(0), lane.culled_full))
+        node, found, p, box_tests, culled = walk_to_leaf(tree, lane.node, nodes_per_step,
+                                                         box_test, lane.culled_full)
         ch = prim_coverage(prims, ends, p, o, d, lane.tan_a, coverage=coverage,
                            coverage_rule=coverage_rule, q=q, points=points)
         tests = lane.tests + jnp.stack([box_tests, found.astype(jnp.int32)])
