@@ -4,8 +4,8 @@
     python experiments/bench_cone.py --quick      # procedural straight, scale 0.05, 64x64,
                                                   # rates 1..3, reference 8x8
 
-The full run renders ``straight.hair`` (``configs/scenes/straight_real.toml``: its camera, lights,
-hybrid BVH; found through $HAIRJAX_DATA or ../shared/data/hair) at --size x --size with the cone
+The full run renders ``straight.hair`` (``configs/scenes/straight_real.toml``: its camera, lights;
+found through $HAIRJAX_DATA or ../shared/data/hair) at --size x --size with the cone
 tracer at rates 1x1..6x6 for both coverage modes, and the reference (method "ray", rate 16, same
 camera) twice, with seeds 0 and 1.
 
@@ -150,7 +150,9 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="config override for every run, e.g. render.memory_budget_mb=512")
     ap.add_argument("--progress", action="store_true", help="per-tile progress bars (stderr)")
-    ap.add_argument("--bvh", default="hybrid", choices=("aabb", "hybrid"))
+    ap.add_argument("--bvh", default="aabb", choices=("aabb", "hybrid"),
+                    help="BVH variant (default aabb, the config default; results files made before "
+                    "session 10 without --bvh used hybrid, the default then)")
     ap.add_argument("--tuned", default="cutoff=exact,fragments=32,at_nodes=16,composite=mask,"
                     "shadow_min_weight=0.01",
                     help="render overrides of the extra analytic runs (beyond the paper)")

@@ -29,7 +29,7 @@ compiling call; ratios are hairjax / Mitsuba from this one run (the machine is n
   (session 6, opaque straight.hair at 256x256: no cone setting reaches it at 2x2; the tuned
   analytic cone does at 4x4; experiments/results/cpu/cone_opaque_256.md).
 * hairjax's BVH is --bvh for both scenes (default "aabb", the config default: the faster tree
-  to render, as the paper's Table 5 found; straight_real.toml's own "hybrid" is overridden).
+  to render, as the paper's Table 5 found; the scene configs name it too since session 10).
 * geometry: IoU of the alpha > 0.5 masks and mean |alpha difference| at --iou-size, hairjax ray
   (--iou-rate) and cone against Mitsuba at iou-rate^2 spp, and Mitsuba seed 0 vs seed 1 at the
   same spp as the noise floor.

@@ -6,7 +6,7 @@
                                                   # grids 32,64, reference 8x8
 
 The full run renders ``straight.hair`` (``configs/scenes/straight_real.toml``: its camera, two
-directional lights, hybrid BVH) at --size x --size with the given method and rate, once with
+directional lights, AABB BVH) at --size x --size with the given method and rate, once with
 shadow rays (the paper's method) and once per grid size with ``shadows = "volume"``, all in one
 process on one prepared scene, so the time ratios hold on a shared, noisy machine.
 

@@ -258,6 +258,14 @@ def test_shipped_scene_configs_cover_the_six_scenes():
         "hairjax-data:straight.hair")
 
 
+def test_shipped_scene_configs_render_with_the_default_tree():
+    # The AABB tree renders faster (README, "AABB leaves by default"); a scene config naming the
+    # hybrid would hand its users, and gpu_check.py, the slower one.
+    default = config_from_dict({}).render.bvh
+    for p in sorted((ROOT / "configs" / "scenes").glob("*.toml")):
+        assert load_config(p).render.bvh == default == "aabb", p.name
+
+
 def test_readme_config_reference_matches_the_dataclasses():
     readme = (ROOT / "README.md").read_text()
     assert reference_markdown() in readme, "regenerate with hairjax.config.reference_markdown()"
