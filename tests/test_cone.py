@@ -17,7 +17,14 @@ from hairjax.oracle import band_fraction_np, coverage_exact_np
 from hairjax.render import at as atmod
 from hairjax.render import driver
 from hairjax.traverse.closest import FAR, closest_kernel
-from hairjax.traverse.cone import END0, END1, cone_kernel, prim_coverage, strand_ends
+from hairjax.traverse.cone import (
+    END0,
+    END1,
+    NODES_PER_STEP,
+    cone_kernel,
+    prim_coverage,
+    strand_ends,
+)
 from hairjax.traverse.pool import run_plain, run_pool
 from hairjax.traverse.prims import Prims, strand_end_flags
 
@@ -70,7 +77,8 @@ def run(kernel, plain=False):
 
 
 @functools.cache
-def cone_walk(variant, coverage, cutoff="exact", zero=False, plain=False, rule=True, m=4):
+def cone_walk(variant, coverage, cutoff="exact", zero=False, plain=False, rule=True,
+              m=NODES_PER_STEP):
     trees, prims, _, (o, d, tan) = scene()
     tan = np.zeros_like(tan) if zero else tan
     kern = cone_kernel(trees[variant], prims, jnp.asarray(o), jnp.asarray(d), jnp.asarray(tan),
@@ -222,9 +230,11 @@ def test_hybrid_tree_plain_loop_and_one_node_per_step_give_the_same_fragments(co
     hyb = cone_walk("hybrid", coverage)
     plain = cone_walk("aabb", coverage, plain=True)
     single = cone_walk("aabb", coverage, m=1)
+    three = cone_walk("aabb", coverage, m=3)
     for key in ("frag_t", "frag_prim", "frag_f", "tests", "overflow"):
         np.testing.assert_array_equal(aabb[key], plain[key])
         np.testing.assert_array_equal(aabb[key], single[key])
+        np.testing.assert_array_equal(aabb[key], three[key])
     np.testing.assert_array_equal(aabb["frag_prim"], hyb["frag_prim"])
     np.testing.assert_array_equal(aabb["frag_f"], hyb["frag_f"])
     np.testing.assert_allclose(aabb["frag_t"], hyb["frag_t"], rtol=1e-6)

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 from hairjax.camera import tile_cones
 from hairjax.render.mask import mask_visibility
 from hairjax.traverse.closest import HIT_BUFFER
-from hairjax.traverse.cone import cone_kernel, fragment_points
+from hairjax.traverse.cone import NODES_PER_STEP, cone_kernel, fragment_points
 from hairjax.traverse.pool import run_plain, run_pool
 
 
@@ -30,7 +30,7 @@ from hairjax.traverse.pool import run_plain, run_pool
 )
 def cone_trace_pass(tree, prims, cam, px, py, seed, *, rate, k, at_nodes, cutoff, factor,
                     coverage, coverage_rule, q, lanes, refill_every, plain=False,
-                    nodes_per_step=4, hit_buffer=HIT_BUFFER, points="spiral", composite="at"):
+                    nodes_per_step=NODES_PER_STEP, hit_buffer=HIT_BUFFER, points="spiral", composite="at"):
     """Fragments of the rate x rate sub-pixel cones of pixels ``px, py`` [P].
 
     ``seed`` is unused (cones are not jittered) and kept for the ray pass's call signature;

@@ -46,6 +46,13 @@ from hairjax.traverse.pool import Kernel
 from hairjax.traverse.prims import leaf_obb, walk_to_leaf
 
 END0, END1 = 1, 2  # bits of the strand-end flags: p0 / p1 is a strand end
+# Node tests per step (``cone_kernel``); any value >= 1 gives the same result. Measured (session
+# 10, ad hoc /tmp/s10/conev.py: the cone 2x2 trace pass at 256x256 on 2 host devices, medians of
+# 5 alternating runs, bit-identical): 4 -> 8 took the default groom 1.14 -> 0.96 s and
+# 0.86 -> 0.82 s, the opaque groom 0.95 -> 0.88 s, straight.hair 5.46 -> 5.15 s, opaque
+# straight.hair 5.30 -> 5.10 s and 4.25 -> 4.08 s. 12 and 16 were faster on the groom, slower
+# on straight.hair (0.82 / 0.78 s; 4.52 / 4.72 s against 4.08 s at 8).
+NODES_PER_STEP = 8
 
 
 RESULTS = ("frag_t", "frag_prim", "frag_f", "at", "tests", "overflow", "culled_full")  # emit's
@@ -159,7 +166,7 @@ def _check(cutoff, coverage, q, points="spiral"):
 
 
 def cone_kernel(tree, prims, origins, axes, tan_half, *, k=8, at_nodes=8, cutoff="paper",
-                factor=1.13, coverage="rays5", coverage_rule=True, q=4, nodes_per_step=4,
+                factor=1.13, coverage="rays5", coverage_rule=True, q=4, nodes_per_step=NODES_PER_STEP,
                 hit_buffer=HIT_BUFFER, points="spiral"):
     """Kernel (``pool.Kernel``) for the cones ``origins, axes`` [C, 3], ``tan_half`` [C].
 
