@@ -57,9 +57,8 @@ except ImportError:  # a stale editable install: run from the checkout
 
 from hairjax import peer
 from hairjax.camera import make_camera
-from hairjax.config import config_from_dict, data_dir, load_config, load_hair
+from hairjax.config import config_from_dict, data_dir, load_config
 from hairjax.errors import HairjaxError
-from hairjax.hairfile import write_hair
 
 PEER_VIEW = {"position": (-0.7984524, 145.086549, 20.484703),
              "target": (-0.7984524, -4.913451, 20.484703), "up": (0.0, 0.0, 1.0), "fov": 40.0}
@@ -74,8 +73,7 @@ def med(xs):
 
 
 def scene_config(args, which, tmp):
-    """(hairjax Config at --size with the opaque hair in a temp .hair file, label)."""
-    size = [f"image.width={args.size}", f"image.height={args.size}"]
+    """(hairjax Config at --size with the opaque hair in a temp .hair file, hair, label)."""
     if which == "straight":
         path = data_dir() / "straight.hair"
         if not path.exists():
@@ -91,13 +89,8 @@ def scene_config(args, which, tmp):
         base = config_from_dict({"name": "peer_procedural", "scene": {
             "procedural": args.procedural, "scale": args.procedural_scale}})
         label = f"procedural {args.procedural} x{args.procedural_scale:g}"
-    hair = load_hair(base.scene).replace(transparency=None, default_transparency=0.0)
-    hair_path = Path(tmp) / f"{which}.hair"
-    write_hair(hair_path, hair)
-    d = base.to_dict()
-    d["scene"] = {"file": str(hair_path), "radius_factor": base.scene.radius_factor}
-    d["render"] = {**d["render"], "method": "ray", "rate": args.ref_rate, "bvh": args.bvh}
-    cfg = config_from_dict(d, overrides=size)
+    cfg, hair = peer.opaque_config(base, Path(tmp) / f"{which}.hair", rate=args.ref_rate,
+                                   bvh=args.bvh, size=args.size)
     return cfg, hair, label
 
 

@@ -46,7 +46,7 @@ import numba as nb
 import numpy as np
 
 from hairjax.camera import tile_rays
-from hairjax.config import config_from_dict, data_dir, load_config, load_hair
+from hairjax.config import config_from_dict, data_dir, load_config
 
 STACK = 64
 FAR = np.float32(3.0e38)
@@ -249,10 +249,9 @@ def timed(fn, repeat):
 
 
 def opaque_config(args, tmp):
-    """(config with opaque hair in a temp .hair file, label): bench_peer's scenes."""
-    from hairjax.hairfile import write_hair
+    """(config with opaque hair in a temp .hair file, hair, label): bench_peer's scenes."""
+    from hairjax import peer
 
-    size = [f"image.width={args.size}", f"image.height={args.size}"]
     if args.scene == "groom":
         base = config_from_dict({"scene": {"procedural": "straight", "scale": args.scale}})
         label = f"procedural straight x{args.scale:g}"
@@ -264,13 +263,9 @@ def opaque_config(args, tmp):
         base = load_config(ROOT / "configs" / "scenes" / "straight_real.toml",
                            [f'scene.file="{path}"'])
         label = "straight.hair"
-    hair = load_hair(base.scene).replace(transparency=None, default_transparency=0.0)
-    hair_path = Path(tmp) / "opaque.hair"
-    write_hair(hair_path, hair)
-    d = base.to_dict()
-    d["scene"] = {"file": str(hair_path), "radius_factor": base.scene.radius_factor}
-    d["render"] = {**d["render"], "method": "ray", "rate": args.per_side, "bvh": "aabb"}
-    return config_from_dict(d, overrides=size), hair, label
+    cfg, hair = peer.opaque_config(base, Path(tmp) / "opaque.hair", rate=args.per_side,
+                                   bvh="aabb", size=args.size)
+    return cfg, hair, label
 
 
 def mitsuba_rps(cfg, scene, hair, tmp, args):

@@ -14,6 +14,9 @@ remain by construction (see ``cap_estimate``):
 * Mitsuba culls backfaces, so a ray starting inside a curve misses it (no effect on camera rays
   from outside the hair; a shadow ray leaving a hit point is not blocked by its own strand).
 
+``opaque_config`` turns a config into the one both renderers see: its hair made opaque (Mitsuba's
+diffuse curves are) and written to a ``.hair`` file, rendered by hairjax's ray tracer.
+
 ``scene_dict`` builds the Mitsuba scene of a prepared hairjax ``Scene``'s camera and the config's
 lights: ``direct`` integrator, ``diffuse`` BSDF, box filter, ``independent`` sampler, an ``rgba``
 film whose alpha is the coverage. ``timed_load``, ``timed_render`` and ``ray_throughput`` time
@@ -32,12 +35,14 @@ import time
 
 import numpy as np
 
+from hairjax.config import config_from_dict, load_hair
 from hairjax.errors import HairjaxError
 from hairjax.hair import Hair
+from hairjax.hairfile import write_hair
 
 __all__ = ["PeerMissing", "cap_estimate", "coverage_stats", "curve_text", "find_libllvm",
-           "import_mitsuba", "parse_curves", "point_radii", "ray_throughput", "scene_dict",
-           "set_variant", "timed_load", "timed_render", "write_curves"]
+           "import_mitsuba", "opaque_config", "parse_curves", "point_radii", "ray_throughput",
+           "scene_dict", "set_variant", "timed_load", "timed_render", "write_curves"]
 
 LLVM_ENV = "DRJIT_LIBLLVM_PATH"
 REFLECTANCE = (0.8, 0.66, 0.4)  # PEER.md's diffuse reflectance
@@ -69,6 +74,18 @@ def curve_text(hair: Hair, radius_factor: float) -> str:
         # %.9g round-trips float32 exactly
         np.savetxt(buf, rows[a:b], fmt="%.9g")
     return buf.getvalue()
+
+
+def opaque_config(base, hair_path, *, rate: int, bvh: str, size: int):
+    """(config, hair): ``base``'s hair with transparency 0 everywhere, written to ``hair_path``,
+    and ``base`` rendering that file with the ray tracer at ``rate`` on the ``bvh`` tree at
+    ``size`` x ``size`` (its camera, lights and radius factor kept)."""
+    hair = load_hair(base.scene).replace(transparency=None, default_transparency=0.0)
+    write_hair(hair_path, hair)
+    d = base.to_dict()
+    d["scene"] = {"file": str(hair_path), "radius_factor": base.scene.radius_factor}
+    d["render"] = {**d["render"], "method": "ray", "rate": rate, "bvh": bvh}
+    return config_from_dict(d, overrides=[f"image.width={size}", f"image.height={size}"]), hair
 
 
 def write_curves(path, hair: Hair, radius_factor: float) -> None:
