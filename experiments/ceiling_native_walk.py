@@ -12,9 +12,10 @@ jittered camera rays. Two walks:
 
 * threaded: the renderer's stackless walk, node by node in layout order (box hit: i + 1; miss:
   ``skip[i]``), the cut-off the nearest hit so far;
-* ordered: a 64-entry stack (``STACK``), both children's boxes tested and the nearer entered first (node
-  i's children are i + 1 and ``skip[i + 1]`` in the threaded layout), popped entries culled by
-  the nearest hit. An overflowing stack is counted and reported, never dropped silently.
+* ordered: a 64-entry stack (``STACK``), both children's boxes tested and the nearer entered
+  first (node i's children are i + 1 and ``skip[i + 1]`` in the threaded layout), popped
+  entries culled by the nearest hit. An overflowing stack is counted and reported, never
+  dropped silently.
 
 Both are checked against hairjax's own walk here (the share of rays with the same nearest
 segment) and against the float64 oracle in ``tests/test_native_walk.py``. Beside them, in the

@@ -30,7 +30,8 @@ from hairjax.traverse.pool import run_plain, run_pool
 )
 def cone_trace_pass(tree, prims, cam, px, py, seed, *, rate, k, at_nodes, cutoff, factor,
                     coverage, coverage_rule, q, lanes, refill_every, plain=False,
-                    nodes_per_step=NODES_PER_STEP, hit_buffer=HIT_BUFFER, points="spiral", composite="at"):
+                    nodes_per_step=NODES_PER_STEP, hit_buffer=HIT_BUFFER, points="spiral",
+                    composite="at"):
     """Fragments of the rate x rate sub-pixel cones of pixels ``px, py`` [P].
 
     ``seed`` is unused (cones are not jittered) and kept for the ray pass's call signature;

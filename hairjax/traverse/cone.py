@@ -166,8 +166,8 @@ def _check(cutoff, coverage, q, points="spiral"):
 
 
 def cone_kernel(tree, prims, origins, axes, tan_half, *, k=8, at_nodes=8, cutoff="paper",
-                factor=1.13, coverage="rays5", coverage_rule=True, q=4, nodes_per_step=NODES_PER_STEP,
-                hit_buffer=HIT_BUFFER, points="spiral"):
+                factor=1.13, coverage="rays5", coverage_rule=True, q=4,
+                nodes_per_step=NODES_PER_STEP, hit_buffer=HIT_BUFFER, points="spiral"):
     """Kernel (``pool.Kernel``) for the cones ``origins, axes`` [C, 3], ``tan_half`` [C].
 
     ``nodes_per_step`` (static): node tests per step before the step's one coverage evaluation

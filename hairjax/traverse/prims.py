@@ -161,9 +161,10 @@ def walk_to_leaf(tree, node, visits, box_test, culled):
     ``box_test(i) -> (box, cut)``: whether the walk enters node ``i``'s box, and whether the
     visit counts as culled (the exact rule's ``culled_full``); the walk masks both for lanes
     that are done. Returns (next node, found a leaf, its segment (meaningful only if found),
-    visits made, ``culled`` plus the visits counted as culled). The cut-offs ``box_test`` reads cannot change
-    inside: only a hit moves them, and a hit is the leaf that ends the loop. So the walk makes
-    the same visits as one visit per step, and a kernel tests the leaf's primitive after it.
+    visits made, ``culled`` plus the visits counted as culled). The cut-offs ``box_test`` reads
+    cannot change inside: only a hit moves them, and a hit is the leaf that ends the loop. So the
+    walk makes the same visits as one visit per step, and a kernel tests the leaf's primitive
+    after it.
     A loop, not a Python unroll: the box test is compiled once, and stays its own small body.
     """
     num_nodes = tree.num_nodes
