@@ -277,10 +277,24 @@ def geometry(args, mi, dr, curves, cfg, scene, hj, mits, hair):
     for name, s in rows:
         print(f"| {name} | {s['iou']:.4f} | {s['mean_abs_diff']:.4f} | {s['mean_alpha_a']:.4f} "
               f"| {s['mean_alpha_b']:.4f} |")
+    for line in dropped_hair_notes(rows):
+        print(line)
     print(f"spheres vs capped cylinders (world-space estimate, fraction of the tubes' side-on "
           f"area): end caps +{100 * caps['end_caps']:.3f}%, bend wedges +"
           f"{100 * caps['joints']:.4f}% (mean bend {caps['mean_bend_deg']:.2f} deg)", flush=True)
     return {"size": size, "spp": spp, "pairs": dict(rows), "caps": caps}
+
+
+def dropped_hair_notes(rows):
+    """A line under the geometry table for each cone rays5 row that covers under half of
+    Mitsuba's mean alpha, so that a reader of a small (``--quick``) run does not take the
+    paper's coverage rule for a geometry bug. ``rows``: (name, ``peer.coverage_stats``)."""
+    return [f"note: {name} covers {s['mean_alpha_a']:.3f} of the image against Mitsuba's "
+            f"{s['mean_alpha_b']:.3f}: the paper's coverage rule drops a hair that meets at most "
+            "1 of a cone's 5 rays, so where a cone is far wider than a hair (small images) most "
+            "hair is dropped; the analytic row is the geometry check there (README: Experiments, Window)"
+            for name, s in rows
+            if "rays5" in name and s["mean_alpha_a"] < 0.5 * s["mean_alpha_b"]]
 
 
 def strip(d):

@@ -183,3 +183,19 @@ def test_bench_cone_tuned_settings_are_validated_before_any_render(capsys, monke
     assert bench.main(["--quick", "--tuned", "fragmnts=32"]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "render.fragmnts: unknown key" in err
+
+
+def test_bench_peer_notes_rays5_rows_that_drop_most_hair(experiment_script):
+    bench = experiment_script("bench_peer")
+
+    def stats(mine, theirs):
+        return {"iou": 0.0, "mean_abs_diff": 0.0, "mean_alpha_a": mine, "mean_alpha_b": theirs}
+
+    rows = [("hairjax ray 4x4", stats(0.01, 0.2)),  # not a cone row: never noted
+            ("hairjax cone rays5 2x2", stats(0.021, 0.200)),
+            ("hairjax cone analytic 2x2", stats(0.05, 0.2))]
+    (line,) = bench.dropped_hair_notes(rows)
+    assert line.startswith("note: hairjax cone rays5 2x2 covers 0.021 of the image against "
+                           "Mitsuba's 0.200") and "coverage rule" in line
+    # At half Mitsuba's coverage or more (the 512x512 check: 0.99 IoU) nothing is printed.
+    assert bench.dropped_hair_notes([("hairjax cone rays5 2x2", stats(0.1, 0.2))]) == []
