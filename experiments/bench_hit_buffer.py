@@ -39,8 +39,9 @@ def main(argv=None):
     scene, r = prepare(cfg), cfg.render
     ids = np.arange(n * n)
     pix = jnp.asarray(ids % n, jnp.int32), jnp.asarray(ids // n, jnp.int32)
-    call = (scene.tree, scene.prims, scene.camera, *pix, jnp.int32(r.seed))
-    kw = {"rate": 1, "k": r.fragments, "at_nodes": r.at_nodes, "factor": r.cutoff_factor,
+    call = (scene.tree, scene.prims, scene.camera, *pix, jnp.zeros_like(pix[0]), jnp.int32(1),
+            jnp.int32(r.seed))
+    kw = {"k": r.fragments, "at_nodes": r.at_nodes, "factor": r.cutoff_factor,
           "lanes": r.lanes, "refill_every": r.refill_every}
     fn = ray_trace_pass
     if args.method == "cone":

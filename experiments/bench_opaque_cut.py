@@ -44,8 +44,9 @@ def main(argv=None):
     prims = dataclasses.replace(scene.prims, transparency=None, default_transparency=0.0)
     ids = np.arange(n * n)
     pix = jnp.asarray(ids % n, jnp.int32), jnp.asarray(ids // n, jnp.int32)
-    call = (scene.tree, prims, scene.camera, *pix, jnp.int32(r.seed))
-    kw = {"rate": 1, "k": r.fragments, "at_nodes": r.at_nodes, "factor": r.cutoff_factor,
+    call = (scene.tree, prims, scene.camera, *pix, jnp.zeros_like(pix[0]), jnp.int32(1),
+            jnp.int32(r.seed))
+    kw = {"k": r.fragments, "at_nodes": r.at_nodes, "factor": r.cutoff_factor,
           "lanes": r.lanes, "refill_every": r.refill_every}
     runs = {}
     for c in args.cutoffs:

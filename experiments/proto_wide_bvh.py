@@ -195,8 +195,8 @@ def main(argv=None) -> int:
     ids = np.arange(n * n)
     px, py = jnp.asarray(ids % n, jnp.int32), jnp.asarray(ids // n, jnp.int32)
     seed = jnp.int32(r.seed)
-    call = (scene.tree, prims, scene.camera, px, py, seed)
-    binary = ray_trace_pass.lower(*call, rate=1, k=r.fragments, at_nodes=r.at_nodes,
+    call = (scene.tree, prims, scene.camera, px, py, jnp.zeros_like(px), jnp.int32(1), seed)
+    binary = ray_trace_pass.lower(*call, k=r.fragments, at_nodes=r.at_nodes,
                                   cutoff="paper", factor=r.cutoff_factor, lanes=r.lanes,
                                   refill_every=r.refill_every).compile()
     ref = jax.tree_util.tree_map(np.asarray, binary(*call))

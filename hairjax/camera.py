@@ -24,8 +24,8 @@ from hairjax.errors import ConfigError
 
 __all__ = [
     "Camera", "auto_frame", "camera_from_config", "jitter_offsets", "make_camera",
-    "pixel_coords", "pixel_footprint_angle", "primary_ray", "subpixel_cone", "tile_cones",
-    "tile_rays", "view_direction",
+    "pixel_coords", "pixel_footprint_angle", "pixel_samples", "primary_ray", "sample_cones",
+    "sample_rays", "subpixel_cone", "tile_cones", "tile_rays", "view_direction",
 ]
 
 
@@ -192,38 +192,51 @@ def subpixel_cone(cam: Camera, px, py, sx, sy, n: int):
     return jnp.asarray(cam.position, jnp.float32), _direction(cam, x, y), tan_half
 
 
-def _grid(n: int):
-    s = jnp.arange(n * n, dtype=jnp.int32)
-    return s % n, s // n
+def pixel_samples(px, py, n: int):
+    """The n x n samples of pixels px, py [T], pixel-major: (px, py, sub) int32 [T * n * n],
+    ``sub`` = sy * n + sx the sub-pixel's index (``sample_rays``, ``sample_cones``)."""
+    px, py = jnp.asarray(px, jnp.int32), jnp.asarray(py, jnp.int32)
+    spp = n * n
+    sub = jnp.tile(jnp.arange(spp, dtype=jnp.int32), px.shape[0])
+    return jnp.repeat(px, spp), jnp.repeat(py, spp), sub
+
+
+def sample_rays(cam: Camera, px, py, sub, n, seed=None):
+    """Primary rays of single samples: px, py, sub int [S] -> (origin [3], dirs [S, 3]).
+
+    Sample ``sub`` of pixel (px, py) is sub-pixel (sub % n, sub // n) of its n x n grid. ``n``
+    may be a traced scalar, so one compiled pass serves every rate. With ``seed`` each sample is
+    jittered by ``jitter_offsets(seed, py * width + px, sub)`` (the stochastic reference);
+    without, centred.
+    """
+
+    def one(px1, py1, s1):
+        jit = None if seed is None else jitter_offsets(seed, py1 * cam.width + px1, s1)
+        return primary_ray(cam, px1, py1, s1 % n, s1 // n, n, jit)[1]
+
+    return jnp.asarray(cam.position, jnp.float32), jax.vmap(one)(px, py, sub)
+
+
+def sample_cones(cam: Camera, px, py, sub, n):
+    """Sub-pixel cones of single samples: px, py, sub int [S] -> (origin [3], axes [S, 3],
+    tan_half [S]); ``sub`` and ``n`` (possibly traced) as in ``sample_rays``."""
+
+    def one(px1, py1, s1):
+        return subpixel_cone(cam, px1, py1, s1 % n, s1 // n, n)[1:]
+
+    axes, tan_half = jax.vmap(one)(px, py, sub)
+    return jnp.asarray(cam.position, jnp.float32), axes, tan_half
 
 
 def tile_rays(cam: Camera, px, py, n: int, seed=None):
-    """Batched primary rays: px, py int [T] -> (origin [3], dirs [T, n*n, 3]).
-
-    Sample s of a pixel is sub-pixel (s % n, s // n). With ``seed`` each sample is jittered by
-    ``jitter_offsets(seed, py * width + px, s)`` (the stochastic reference); without, centred.
-    """
-    sx, sy = _grid(n)
-
-    def one(px1, py1, sx1, sy1):
-        jit = None
-        if seed is not None:
-            jit = jitter_offsets(seed, py1 * cam.width + px1, sy1 * n + sx1)
-        return primary_ray(cam, px1, py1, sx1, sy1, n, jit)[1]
-
-    per_pixel = jax.vmap(one, in_axes=(None, None, 0, 0))
-    dirs = jax.vmap(per_pixel, in_axes=(0, 0, None, None))(px, py, sx, sy)
-    return jnp.asarray(cam.position, jnp.float32), dirs
+    """Batched primary rays: px, py int [T] -> (origin [3], dirs [T, n*n, 3]), the n x n
+    samples of each pixel (``sample_rays`` of ``pixel_samples``)."""
+    origin, dirs = sample_rays(cam, *pixel_samples(px, py, n), n, seed=seed)
+    return origin, dirs.reshape(-1, n * n, 3)
 
 
 def tile_cones(cam: Camera, px, py, n: int):
     """Batched sub-pixel cones: px, py int [T] -> (origin [3], axes [T, n*n, 3], tan_half
     [T, n*n]); sample s is sub-pixel (s % n, s // n)."""
-    sx, sy = _grid(n)
-
-    def one(px1, py1, sx1, sy1):
-        return subpixel_cone(cam, px1, py1, sx1, sy1, n)[1:]
-
-    per_pixel = jax.vmap(one, in_axes=(None, None, 0, 0))
-    axes, tan_half = jax.vmap(per_pixel, in_axes=(0, 0, None, None))(px, py, sx, sy)
-    return jnp.asarray(cam.position, jnp.float32), axes, tan_half
+    origin, axes, tan_half = sample_cones(cam, *pixel_samples(px, py, n), n)
+    return origin, axes.reshape(-1, n * n, 3), tan_half.reshape(-1, n * n)

@@ -246,6 +246,9 @@ class RenderConfig:
     lanes: int = _f(2048, _int(1, 1 << 20), "traversal lane-pool size")
     refill_every: int = _f(4, _int(1, 1024), "steps between lane refills")
     tile_pixels: int = _f(0, _int(0, 1 << 26), "pixels per tile (0: choose from memory_budget_mb)")
+    tile_samples: int = _f(0, _int(0, 1 << 26), "samples a tile holds (0: its pixels x rate^2); "
+                           "renders of any rate with the same value share compiled passes, the "
+                           "unused samples are padding that costs no traversal")
     memory_budget_mb: int = _f(2048, _int(1, 1 << 20), "memory a tile may use, MiB")
 
 

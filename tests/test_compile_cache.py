@@ -74,15 +74,30 @@ def test_a_multi_tile_render_compiles_each_pass_once_and_runtime_settings_reuse_
     assert stats["size"] == 5 and stats["evictions"] == 0
 
 
-def test_a_rate_change_recompiles_the_passes_that_read_the_rate(cache):
-    """Rate 1 at 256 pixels a tile and rate 2 at 64 give the same 256 samples a tile: the trace
-    (the rate is its code) and the shading (it averages rate^2 samples) compile again, the
-    transmittance pass sees the same code and shapes and is reused."""
+def test_renders_of_any_rate_with_the_same_tile_samples_share_every_pass(cache):
+    """The rate is an input of the passes, not their code. Rate 1 at 256 pixels a tile and rate
+    2 at 64 hold the same 256 samples and reuse all three passes; with ``tile_samples`` rates
+    1, 2 and 3 share one tile shape, the samples their pixels leave over being padding, and the
+    images are bit-identical to those rendered without padding."""
     one = driver.render(cfg(rate=1, tile_pixels=256), scene())
     two = driver.render(cfg(rate=2, tile_pixels=64), scene())
-    assert one["tile_pixels"] * 1 == two["tile_pixels"] * 4 == 256
+    assert one["tile_samples"] == two["tile_samples"] == 256
     stats = driver.compile_stats()
-    assert counts(stats, "misses") == (2, 1, 2) and counts(stats, "hits") == (0, 1, 0)
+    assert counts(stats, "misses") == (1, 1, 1) and counts(stats, "hits") == (1, 1, 1)
+    assert not np.array_equal(one["image"], two["image"])  # the rate was used
+
+    alone = {rate: driver.render(cfg(rate=rate), scene()) for rate in (1, 3)}
+    assert counts(driver.compile_stats(), "misses") == (3, 3, 3)  # two more tile shapes
+    shared = {rate: driver.render(cfg(rate=rate, tile_samples=2048), scene())
+              for rate in (1, 2, 3)}
+    stats = driver.compile_stats()
+    assert counts(stats, "misses") == (4, 4, 4) and counts(stats, "hits") == (3, 3, 3)
+    assert {r["tile_samples"] for r in shared.values()} == {2048}
+    assert shared[3]["tiles"] == 3 and shared[1]["tiles"] == 1  # 192 pixels x 9 samples fit
+    for rate, ref in alone.items():
+        for what in ("image", "alpha", "tests"):
+            np.testing.assert_array_equal(shared[rate][what], ref[what])
+    np.testing.assert_array_equal(shared[2]["image"], two["image"])
 
 
 def test_pass_keys_hold_the_bound_statics_only():

@@ -279,7 +279,8 @@ def test_frag_vis_only_when_the_mask_composite_is_asked_for():
     for comp, present in (("at", False), ("mask", True)):
         cfg = config_from_dict({**E2E, "render": {"method": "cone", "rate": 1,
                                                   "coverage": "analytic", "composite": comp}})
-        frags = cone_trace_fn(cfg)(scene.tree, scene.prims, scene.camera, px, py, jnp.int32(0))
+        frags = cone_trace_fn(cfg)(scene.tree, scene.prims, scene.camera, px, py,
+                                   jnp.zeros_like(px), jnp.int32(1), jnp.int32(0))
         assert ("frag_vis" in frags) is present
         if present:
             v = np.asarray(frags["frag_vis"])

@@ -290,3 +290,21 @@ def test_readme_embeds_the_experiment_key_table():
 
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     assert reference_markdown() in readme
+
+
+def test_every_render_of_a_method_in_a_table_gets_the_tiles_of_its_highest_rate():
+    # so that all rates of a scene share compiled passes (tests/test_compile_cache.py)
+    from hairjax.experiments.cache import RenderCache, render_key
+    from hairjax.experiments.runner import Runner
+
+    spec = spec_from_dict(_toml(CONFIGS / "table2.toml"), "cpu", "table2")
+    run = Runner(spec, RenderCache("/nonexistent", read=False))
+    px = spec.width * spec.height
+    assert run.tile_samples("cone") == px * max(spec.sweep_rates) ** 2 == px * 16
+    assert run.tile_samples("ray") == px * spec.reference_rate ** 2
+    one, four = (run.config("straight", "aabb", "cone", r) for r in (1, 4))
+    assert one.render.tile_samples == four.render.tile_samples == px * 16
+    # The tiling is not part of a render's cache key: another table's tiles share its renders.
+    other = one.with_render(tile_samples=123)
+    assert render_key(other, 0) == render_key(one, 0)
+    assert render_key(one.with_render(rate=2), 0) != render_key(one, 0)

@@ -79,6 +79,7 @@ def test_no_self_shadowing_acne():
     a shadow ray that re-hit the segment it leaves would get the hair's transparency instead."""
     import jax.numpy as jnp
 
+    from hairjax.camera import pixel_samples
     from hairjax.config import LightConfig
     from hairjax.render.passes import Lights
 
@@ -86,8 +87,9 @@ def test_no_self_shadowing_acne():
     sc = scene("aabb")
     trace, _ = driver._trace_fn(c, False)
     ids = np.arange(400)
-    frags = trace(sc.tree, sc.prims, sc.camera, jnp.asarray(ids % 20, jnp.int32),
-                  jnp.asarray(ids // 20, jnp.int32), jnp.int32(0))
+    rate = c.render.rate
+    frags = trace(sc.tree, sc.prims, sc.camera, *pixel_samples(ids % 20, ids // 20, rate),
+                  jnp.int32(rate), jnp.int32(0))
     behind = Lights.from_config([LightConfig(kind="point",
                                              position=tuple(float(v) for v in sc.camera.position))])
     trans, _ = driver._transmittance(sc.tree, sc.prims, behind, frags, threshold=0.05,

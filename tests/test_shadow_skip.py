@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from hairjax.camera import pixel_samples
 from hairjax.config import config_from_dict
 from hairjax.render import driver
 
@@ -49,16 +50,20 @@ def passes(c, s, min_weight):
     trace, _ = driver._trace_fn(c, plain=False)
     total = c.image.width * c.image.height
     ids = np.arange(total)
-    frags = trace(s.tree, s.prims, s.camera, jnp.asarray(ids % c.image.width, jnp.int32),
-                  jnp.asarray(ids // c.image.width, jnp.int32), jnp.int32(r.seed))
+    frags = trace(s.tree, s.prims, s.camera, *pixel_samples(ids % c.image.width,
+                                                            ids // c.image.width, r.rate),
+                  jnp.int32(r.rate), jnp.int32(r.seed))
     trans, counts = driver._transmittance(
         s.tree, s.prims, s.lights, frags, threshold=r.shadow_threshold, lanes=r.lanes,
         refill_every=r.refill_every, min_weight=min_weight)
     rgb, alpha = driver._shade(s.prims, s.lights, frags, trans,
                                jnp.asarray(c.image.background, jnp.float32),
-                               shading=c.shading, spp=r.rate * r.rate)
+                               shading=c.shading)
+    spp = r.rate * r.rate
+    rgb, alpha = (driver.pixel_mean(np.asarray(x).reshape((total, spp) + x.shape[1:]))
+                  for x in (rgb, alpha))
     hit = int((np.asarray(frags["frag_prim"])[:, 0] >= 0).sum())
-    return np.asarray(rgb), np.asarray(alpha), int(counts[2]), hit
+    return rgb, alpha, int(counts[2]), hit
 
 
 @pytest.mark.parametrize("method", ["ray", "cone"])

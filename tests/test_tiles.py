@@ -115,3 +115,30 @@ def test_cone_tiles_render_the_same_bits():
     assert one["alpha"].max() > 0.1  # hair in view
     np.testing.assert_array_equal(one["image"], three["image"])
     np.testing.assert_array_equal(one["tests"], three["tests"])
+
+
+@pytest.mark.parametrize("devices", [1, 2])
+def test_tile_samples_fit_whole_pixels_and_pad_each_devices_block(devices):
+    c = cfg({"width": 40, "height": 40}, tile_samples=2048)
+    for spp in (1, 4, 9):
+        per = driver.tile_pixels(c, spp, 1, devices)
+        cap = driver.tile_samples(c, per, spp, 1, devices)
+        assert per % (driver.TILE_ALIGN * devices) == 0 and per * spp <= cap == 2048
+    # Unset, a tile holds its pixels' samples; set below one aligned row of pixels, that.
+    assert driver.tile_samples(cfg(), 64, 4, 1) == 256
+    assert driver.tile_samples(cfg(tile_samples=100), 64, 4, 1) == 256
+    # The budget still caps the tile (up to the rounding to whole aligned blocks).
+    small = cfg({"width": 1024, "height": 1024}, tile_samples=1 << 24, memory_budget_mb=1)
+    assert driver.tile_samples(small, 64, 1, 1) == -(-driver.budget_samples(small, 1) // 64) * 64
+    assert driver.tile_samples(small, 64, 1, 1) < 1 << 24
+
+    ids = np.arange(10, 10 + 4 * devices)  # 4 pixels per device, 3 samples each, 16 slots
+    pix, sub = driver.sample_ids(ids, 3, 16 * devices, devices)
+    for d in range(devices):
+        block = slice(16 * d, 16 * (d + 1))
+        mine = ids.reshape(devices, -1)[d]
+        np.testing.assert_array_equal(pix[block][:12], np.repeat(mine, 3))  # real ones first
+        assert (pix[block][12:] == -1).all()
+        np.testing.assert_array_equal(sub[block][:12], np.tile([0, 1, 2], 4))
+    rows = driver.pixel_rows(np.where(pix >= 0, pix * 10 + sub, -7), 3, devices, 4 * devices)
+    np.testing.assert_array_equal(rows, ids[:, None] * 10 + np.arange(3))  # padding dropped

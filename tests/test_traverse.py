@@ -206,3 +206,20 @@ def test_pool_with_fewer_items_than_capacity_leaves_zeros():
     full = closest("aabb", "paper")
     np.testing.assert_array_equal(np.asarray(res["frag_prim"])[:50], full["frag_prim"][:50])
     assert (np.asarray(res["tests"])[50:] == 0).all()
+
+
+@pytest.mark.parametrize("plain", [False, True])
+def test_items_not_run_hold_an_idle_lanes_result_with_idle(plain):
+    # The trace passes' padding samples: no fragment (frag_prim -1, not segment 0 as a zero
+    # row would say), nothing tested, the real items as without padding.
+    trees, prims, _, o, d = scene()
+    kern = closest_kernel(trees["aabb"], prims, jnp.asarray(o), jnp.asarray(d), k=K,
+                          hit_buffer=4)  # a buffered kernel: its final flush sees the rows too
+    run = (lambda n: run_plain(kern, n, R, idle=True)) if plain else (
+        lambda n: run_pool(kern, n, R, lanes=32, refill_every=2, idle=True)[0])
+    res = jax.tree_util.tree_map(np.asarray, jax.jit(run)(jnp.int32(50)))
+    full = closest("aabb", "paper")
+    np.testing.assert_array_equal(res["frag_prim"][:50], full["frag_prim"][:50])
+    assert (res["frag_prim"][:50] >= 0).any()
+    assert (res["frag_prim"][50:] == -1).all() and (res["tests"][50:] == 0).all()
+    assert (res["frag_t"][50:] == FAR).all() and (res["overflow"][50:] == 0).all()

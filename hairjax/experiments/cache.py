@@ -74,6 +74,9 @@ def render_key(cfg, frame: int) -> str:
     d = cfg.to_dict()
     d.pop("name", None)
     d.pop("output", None)
+    # Samples per tile never change the image (tests/test_compile_cache.py), and each table
+    # sets them from its own rates (``Runner.tile_samples``): the tables still share renders.
+    d["render"].pop("tile_samples", None)
     if cfg.scene.file is not None:
         d["scene"]["file_sha256"] = file_digest(cfg.scene.path())
     env = environment()

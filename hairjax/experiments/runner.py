@@ -184,10 +184,20 @@ class Runner:
         return cam, {"frame": [frame_w, frame], "window": [s.width, s.height],
                      "footprint_vs_paper": 1024 / frame, "fov": fov, "frame_fov": c.fov}
 
+    def tile_samples(self, method: str) -> int:
+        """Samples per tile for every render of ``method``: those of its highest rate in the
+        spec, so that all its rates share compiled passes (``render.tile_samples``; the lower
+        rates' spare samples are padding, the images the same). Its memory budget still caps
+        the tile."""
+        s = self.spec
+        top = max((*s.rates, *s.sweep_rates) if method == "cone" else
+                  (*s.ray_rates, s.reference_rate))
+        return s.width * s.height * top * top
+
     def config(self, scene: str, bvh: str, method: str, rate: int, coverage=None, seed=0):
         raw, _ = self._base(scene)
         render = {**raw.get("render", {}), "method": method, "rate": rate, "bvh": bvh,
-                  "seed": seed}
+                  "seed": seed, "tile_samples": self.tile_samples(method)}
         if coverage is not None:
             render["coverage"] = coverage
         return config_from_dict({**raw, "render": render}, self.spec.overrides,

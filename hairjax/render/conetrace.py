@@ -1,6 +1,6 @@
 """The cone tracer (paper section 2, Algorithm 1): one cone per pixel or sub-pixel.
 
-Each of the rate x rate sub-pixel cones (``camera.tile_cones``, not jittered: the cone covers the
+Each of the rate x rate sub-pixel cones (``camera.sample_cones``, not jittered: the cone covers the
 whole sub-pixel) walks the BVH with ``traverse.cone.cone_kernel``; the k nearest fragments carry
 their coverage f and up to Q stored shading points, and every fragment enters the AT structure
 with tau = (1 - f) + f * transparency. The pass returns the same per-sample dict as
@@ -15,7 +15,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from hairjax.camera import tile_cones
+from hairjax.camera import sample_cones
 from hairjax.render.mask import mask_visibility
 from hairjax.traverse.closest import HIT_BUFFER
 from hairjax.traverse.cone import NODES_PER_STEP, cone_kernel, fragment_points
@@ -24,38 +24,39 @@ from hairjax.traverse.pool import run_plain, run_pool
 
 @functools.partial(
     jax.jit,
-    static_argnames=("rate", "k", "at_nodes", "cutoff", "factor", "coverage", "coverage_rule",
-                     "q", "lanes", "refill_every", "plain", "nodes_per_step", "hit_buffer",
-                     "points", "composite"),
+    static_argnames=("k", "at_nodes", "cutoff", "factor", "coverage", "coverage_rule", "q",
+                     "lanes", "refill_every", "plain", "nodes_per_step", "hit_buffer", "points",
+                     "composite"),
 )
-def cone_trace_pass(tree, prims, cam, px, py, seed, *, rate, k, at_nodes, cutoff, factor,
+def cone_trace_pass(tree, prims, cam, px, py, sub, rate, seed, *, k, at_nodes, cutoff, factor,
                     coverage, coverage_rule, q, lanes, refill_every, plain=False,
                     nodes_per_step=NODES_PER_STEP, hit_buffer=HIT_BUFFER, points="spiral",
                     composite="at"):
-    """Fragments of the rate x rate sub-pixel cones of pixels ``px, py`` [P].
+    """Fragments of the sub-pixel cone samples ``px, py, sub`` [S] of a rate x rate grid
+    (``camera.sample_cones``; ``rate`` an input, padding ``px < 0`` as in
+    ``raytrace.ray_trace_pass``).
 
     ``seed`` is unused (cones are not jittered) and kept for the ray pass's call signature;
     ``nodes_per_step``, ``hit_buffer``: see ``cone_kernel`` (speed knobs only). ``points``:
     ``cone_points``; ``composite`` "mask" adds ``frag_vis`` [S, K] (``mask_visibility``), which
     the shading pass then uses in place of AT's visibility.
-    Returns (S = P * rate^2, pixel-major) ``dirs`` [S, 3] (cone axes), ``frag_t`` /
-    ``frag_prim`` / ``frag_weight`` [S, K], ``at``, ``points`` [S, K, Q, 3], ``point_ok``
-    [S, K, Q], ``tests`` [S, 2], ``overflow`` [S], ``culled_full`` [S], plus ``frag_coverage`` [S, K] (f, 0 empty).
+    Returns ``dirs`` [S, 3] (cone axes), ``frag_t`` / ``frag_prim`` / ``frag_weight`` [S, K],
+    ``at``, ``points`` [S, K, Q, 3], ``point_ok`` [S, K, Q], ``tests`` [S, 2], ``overflow`` [S],
+    ``culled_full`` [S], plus ``frag_coverage`` [S, K] (f, 0 empty).
     """
     del seed
-    origin, axes, tan_half = tile_cones(cam, px, py, rate)
-    axes = axes.reshape(-1, 3)
-    tan_half = tan_half.reshape(-1)
+    origin, axes, tan_half = sample_cones(cam, jnp.maximum(px, 0), py, sub, rate)
     num = axes.shape[0]
+    real = jnp.sum((px >= 0).astype(jnp.int32))
     origins = jnp.broadcast_to(origin[None, :], (num, 3))
     kernel = cone_kernel(tree, prims, origins, axes, tan_half, k=k, at_nodes=at_nodes,
                          cutoff=cutoff, factor=factor, coverage=coverage,
                          coverage_rule=coverage_rule, q=q, nodes_per_step=nodes_per_step,
                          hit_buffer=hit_buffer, points=points)
     if plain:
-        res = run_plain(kernel, num, num)
+        res = run_plain(kernel, real, num, idle=True)
     else:
-        res, _ = run_pool(kernel, num, num, lanes=lanes, refill_every=refill_every)
+        res, _ = run_pool(kernel, real, num, lanes=lanes, refill_every=refill_every, idle=True)
     ok = res["frag_prim"] >= 0
     prim = jnp.maximum(res["frag_prim"], 0)
     points, point_ok = fragment_points(prims, origins, axes, tan_half, res["frag_t"],
@@ -84,10 +85,11 @@ def cone_trace_pass(tree, prims, cam, px, py, seed, *, rate, k, at_nodes, cutoff
 
 
 def cone_trace_fn(cfg, plain: bool = False):
-    """``cone_trace_pass`` with the config's constants bound: fn(tree, prims, cam, px, py, seed)."""
+    """``cone_trace_pass`` with the config's constants bound:
+    fn(tree, prims, cam, px, py, sub, rate, seed)."""
     r = cfg.render
     return functools.partial(
-        cone_trace_pass, rate=r.rate, k=r.fragments, at_nodes=r.at_nodes, cutoff=r.cutoff,
+        cone_trace_pass, k=r.fragments, at_nodes=r.at_nodes, cutoff=r.cutoff,
         factor=r.cutoff_factor, coverage=r.coverage, coverage_rule=r.coverage_rule,
         q=r.shading_points, lanes=r.lanes, refill_every=r.refill_every, plain=plain,
         points=r.cone_points, composite=r.composite,

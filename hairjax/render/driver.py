@@ -106,10 +106,21 @@ def prepare(cfg: Config) -> Scene:
 TILE_ALIGN = 64
 
 
+def budget_samples(cfg: Config, points_per_fragment: int, devices: int = 1) -> int:
+    """Samples a tile may hold under ``render.memory_budget_mb`` (all devices together)."""
+    per_sample = BYTES_PER_SAMPLE_BASE + (
+        cfg.render.fragments * points_per_fragment * len(cfg.lights) * BYTES_PER_SHADOW_RAY
+    )
+    if cfg.render.method == "cone" and cfg.render.composite == "mask":
+        per_sample += 8 * MASK_POINTS  # the mask walk's per-point transmittances and masks
+    budget = cfg.render.memory_budget_mb * (1 << 20)
+    return max(1, min(MAX_TILE_SAMPLES, budget // per_sample)) * devices
+
+
 def tile_pixels(cfg: Config, samples_per_pixel: int, points_per_fragment: int,
                 devices: int = 1, balance: bool = True) -> int:
-    """Pixels per tile: the config's, or from the memory budget; rounded up to a multiple of
-    TILE_ALIGN.
+    """Pixels per tile: the config's, or from the memory budget (and ``render.tile_samples``,
+    when set: whole pixels that fit in it, rounded down); a multiple of TILE_ALIGN.
 
     From the budget, the image is split into as few tiles as the budget allows, and those are
     made equal: the last tile is padded with pixels rendered twice, and "as many pixels as fit"
@@ -125,17 +136,14 @@ def tile_pixels(cfg: Config, samples_per_pixel: int, points_per_fragment: int,
     align = TILE_ALIGN * devices
     if cfg.render.tile_pixels:
         return -(-cfg.render.tile_pixels // align) * align
-    per_sample = BYTES_PER_SAMPLE_BASE + (
-        cfg.render.fragments * points_per_fragment * len(cfg.lights) * BYTES_PER_SHADOW_RAY
-    )
-    if cfg.render.method == "cone" and cfg.render.composite == "mask":
-        per_sample += 8 * MASK_POINTS  # the mask walk's per-point transmittances and masks
-    budget = cfg.render.memory_budget_mb * (1 << 20)
-    samples = max(1, min(MAX_TILE_SAMPLES, budget // per_sample))
+    samples = budget_samples(cfg, points_per_fragment, devices)
     total = cfg.image.width * cfg.image.height
-    pixels = max(1, min(total, samples * devices // samples_per_pixel))
     up = lambda n: -(-n // align) * align
-    pixels = up(pixels)
+    if cfg.render.tile_samples:  # rounded down: the pixels' samples must fit in the tile
+        fit = min(samples, cfg.render.tile_samples) // samples_per_pixel
+        pixels = min(up(total), max(align, fit // align * align))
+    else:
+        pixels = up(max(1, min(total, samples // samples_per_pixel)))
     if balance:  # as many tiles as at that size, made equal (never more tiles, nor larger)
         tiles = -(-total // pixels)
         pixels = up(-(-total // tiles))
@@ -157,6 +165,43 @@ def tile_order(start: int, per_tile: int, total: int, devices: int):
     if devices > 1:  # per_tile is a multiple of TILE_ALIGN * devices
         base = base.reshape(-1, devices).T.reshape(-1)
     return base % total, base < total
+
+
+def tile_samples(cfg: Config, per_tile: int, samples_per_pixel: int, points_per_fragment: int,
+                 devices: int = 1) -> int:
+    """Samples a tile holds: its pixels x rate^2, or ``render.tile_samples`` (within the memory
+    budget) when that is more; rounded up to a multiple of TILE_ALIGN x ``devices``
+    (``tile_pixels``'s reason). Renders with the same value share compiled passes."""
+    align = TILE_ALIGN * devices
+    want = min(cfg.render.tile_samples, budget_samples(cfg, points_per_fragment, devices))
+    return -(-max(per_tile * samples_per_pixel, want) // align) * align
+
+
+def sample_ids(ids, samples_per_pixel: int, capacity: int, devices: int):
+    """(pixel id [capacity], sub-pixel index [capacity]) of a tile's samples; padding has pixel
+    id -1.
+
+    Pixel-major within each device's block of ``tile_order``'s ids, so ``shard_map`` gives every
+    device whole pixels, and each block's padding comes after its real samples (the trace
+    passes trace the leading real ones only).
+    """
+    spp = samples_per_pixel
+    blocks = np.asarray(ids).reshape(devices, -1)
+    per = blocks.shape[1] * spp
+    pix = np.full((devices, capacity // devices), -1, np.int64)
+    sub = np.zeros((devices, capacity // devices), np.int32)
+    pix[:, :per] = np.repeat(blocks, spp, axis=1)
+    sub[:, :per] = np.tile(np.arange(spp, dtype=np.int32), blocks.shape[1])
+    return pix.reshape(-1), sub.reshape(-1)
+
+
+def pixel_rows(x, samples_per_pixel: int, devices: int, pixels: int):
+    """[pixels, spp, ...] of per-sample rows [capacity, ...] laid out by ``sample_ids`` (in the
+    tile's pixel order): the padding dropped."""
+    x = np.asarray(x)
+    per = pixels // devices * samples_per_pixel
+    x = x.reshape((devices, -1) + x.shape[1:])[:, :per]
+    return x.reshape((pixels, samples_per_pixel) + x.shape[2:])
 
 
 def fragment_visibility(frags):
@@ -201,20 +246,27 @@ def _volume_transmittance(volumes, prims, lights, frags):
         frags["frag_prim"], 0), frags["point_ok"])
 
 
-@functools.partial(jax.jit, static_argnames=("shading", "spp"))
-def _shade(prims, lights, frags, trans, background, *, shading, spp):
-    rgb, alpha = shading_pass(prims, lights, shading, frags["dirs"], jnp.maximum(
+@functools.partial(jax.jit, static_argnames=("shading",))
+def _shade(prims, lights, frags, trans, background, *, shading):
+    """Per-sample colour [S, 3] and alpha [S]: the pixel means are taken on the host
+    (``pixel_mean``), so that the pass does not depend on the rate."""
+    return shading_pass(prims, lights, shading, frags["dirs"], jnp.maximum(
         frags["frag_prim"], 0), frags["frag_weight"], frags["frag_t"], frags["at"],
         frags["points"], frags["point_ok"], trans, background, frags.get("frag_vis"))
-    mean = lambda x: ordered_sum(x.reshape((-1, spp) + x.shape[1:]), axis=1) / spp
-    return mean(rgb), mean(alpha)
+
+
+def pixel_mean(rows):
+    """[P, ...] mean of per-pixel sample rows [P, spp, ...] (``pixel_rows``), summed in
+    ``ordered_sum``'s fixed order: the same bits whatever the tile."""
+    spp = rows.shape[1]
+    return ordered_sum(rows, axis=1, xp=np) / np.float32(spp)
 
 
 def _trace_fn(cfg: Config, plain: bool):
     r = cfg.render
     if r.method == "ray":
         return functools.partial(
-            ray_trace_pass, rate=r.rate, k=r.fragments, at_nodes=r.at_nodes, cutoff=r.cutoff,
+            ray_trace_pass, k=r.fragments, at_nodes=r.at_nodes, cutoff=r.cutoff,
             factor=r.cutoff_factor, lanes=r.lanes, refill_every=r.refill_every, plain=plain,
         ), 1
     from hairjax.render.conetrace import cone_trace_fn  # the cone tracer (issue 5)
@@ -241,7 +293,7 @@ def _spread(trace, transmit, shade, devices):
         return jax.shard_map(fn, mesh=mesh, in_specs=ins, out_specs=outs, check_vma=False)
 
     return (
-        spread(trace, (rep, rep, rep, split, split, rep), split),
+        spread(trace, (rep, rep, rep, split, split, split, rep, rep), split),
         spread(transmit, (rep, rep, rep, split), (split, split)),
         spread(shade, (rep, rep, split, split, rep), (split, split)),
     )
@@ -285,6 +337,7 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
     total = width * height
     devices = jax.devices()
     per_tile = tile_pixels(cfg, spp, points_per_fragment, len(devices))
+    capacity = tile_samples(cfg, per_tile, spp, points_per_fragment, len(devices))
     starts = list(range(0, total, per_tile))
     background = jnp.asarray(cfg.image.background, jnp.float32)
     transmit = functools.partial(_transmittance, threshold=r.shadow_threshold, lanes=r.lanes,
@@ -297,7 +350,7 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
         shadow_src, vol_times = prepare_volumes(scene.prims, scene.lights, r.shadow_grid)
     # the pass cache lowers the transmittance pass on ``scene.tree``: hand it the source instead
     lowered_scene = dataclasses.replace(scene, tree=shadow_src)
-    shade = functools.partial(_shade, shading=cfg.shading, spp=spp)
+    shade = functools.partial(_shade, shading=cfg.shading)
     keys = tuple(compiled_passes.pass_key(f) for f in (trace, transmit, shade))
     trace, transmit, shade = _spread(trace, transmit, shade, devices)
 
@@ -314,9 +367,11 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
     bar = _progress(len(starts), progress, f"{cfg.name} {r.method} {r.rate}x{r.rate}")
     for start in starts:
         ids, real = tile_order(start, per_tile, total, len(devices))
-        px = jnp.asarray(ids % width, jnp.int32)
-        py = jnp.asarray(ids // width, jnp.int32)
-        args = (scene.tree, scene.prims, scene.camera, px, py, jnp.int32(r.seed))
+        pix, sub = sample_ids(ids, spp, capacity, len(devices))
+        px = jnp.asarray(np.where(pix >= 0, pix % width, -1), jnp.int32)
+        py = jnp.asarray(np.maximum(pix, 0) // width, jnp.int32)
+        args = (scene.tree, scene.prims, scene.camera, px, py, jnp.asarray(sub), jnp.int32(r.rate),
+                jnp.int32(r.seed))
         if compiled is None:
             t0 = time.perf_counter()
             compiled = compiled_passes.CACHE.passes((trace, transmit, shade), keys, devices,
@@ -327,15 +382,14 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
                                   scene.prims, scene.lights, frags)
         rgb, a = clock.run("shading", compiled["shading"], scene.prims, scene.lights, frags,
                            trans, background)
+        rows = functools.partial(pixel_rows, samples_per_pixel=spp, devices=len(devices),
+                                 pixels=per_tile)
         sl = ids[real]
-        image[sl] = np.asarray(rgb)[real]
-        alpha[sl] = np.asarray(a)[real]
-        t = np.asarray(frags["tests"]).reshape(per_tile, spp, 2).sum(axis=1)
-        tests[sl] = t[real]
-        ov = np.asarray(frags["overflow"]).reshape(per_tile, spp)[real]
-        overflow += int((ov > 0).sum())
-        cf = np.asarray(frags["culled_full"]).reshape(per_tile, spp)[real]
-        culled += int((cf > 0).sum())
+        image[sl] = pixel_mean(rows(rgb))[real]
+        alpha[sl] = pixel_mean(rows(a))[real]
+        tests[sl] = rows(frags["tests"]).sum(axis=1)[real]
+        overflow += int((rows(frags["overflow"])[real] > 0).sum())
+        culled += int((rows(frags["culled_full"])[real] > 0).sum())
         # (padded pixels of the last tile count twice here: negligible for a total)
         shadow_tests += np.asarray(stests).reshape(-1, 3).sum(axis=0)
         bar.update(1)
@@ -368,6 +422,7 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
                           shadow_src.nbytes()},  # seconds: inside timings' compile/transmittance
         "devices": len(devices),
         "tile_pixels": per_tile,
+        "tile_samples": capacity,
         "bvh": scene.bvh,
         "strands": scene.num_strands,
     }

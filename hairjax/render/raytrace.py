@@ -7,39 +7,42 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from hairjax.camera import tile_rays
+from hairjax.camera import sample_rays
 from hairjax.traverse.closest import HIT_BUFFER, VISITS_PER_STEP, closest_kernel
 from hairjax.traverse.pool import run_plain, run_pool
 
 
 @functools.partial(
     jax.jit,
-    static_argnames=("rate", "k", "at_nodes", "cutoff", "factor", "lanes", "refill_every",
-                     "plain", "hit_buffer", "opaque_cut", "visits_per_step"),
+    static_argnames=("k", "at_nodes", "cutoff", "factor", "lanes", "refill_every", "plain",
+                     "hit_buffer", "opaque_cut", "visits_per_step"),
 )
-def ray_trace_pass(tree, prims, cam, px, py, seed, *, rate, k, at_nodes, cutoff, factor, lanes,
-                   refill_every, plain=False, hit_buffer=HIT_BUFFER, opaque_cut=True,
+def ray_trace_pass(tree, prims, cam, px, py, sub, rate, seed, *, k, at_nodes, cutoff, factor,
+                   lanes, refill_every, plain=False, hit_buffer=HIT_BUFFER, opaque_cut=True,
                    visits_per_step=VISITS_PER_STEP):
-    """Fragments of the rate x rate jittered rays of pixels ``px, py`` [P].
+    """Fragments of the jittered ray samples ``px, py, sub`` [S] (``camera.sample_rays``).
 
-    ``hit_buffer``, ``opaque_cut``, ``visits_per_step``: see ``closest_kernel`` (speed knobs that
-    leave the image as it is; 0, False and 1 are the references the tests compare them with).
+    ``rate`` is an input, not code: one compiled pass serves every rate at the same S. Samples
+    with ``px < 0`` are padding, after the real ones (``driver.tile_samples``): never traced,
+    their rows are those of a ray that hit nothing. ``hit_buffer``, ``opaque_cut``,
+    ``visits_per_step``: see ``closest_kernel`` (speed knobs that leave the image as it is; 0,
+    False and 1 are the references the tests compare them with).
 
-    Returns a dict of per-sample arrays (S = P * rate^2 samples, pixel-major): ``dirs`` [S, 3],
-    ``frag_t``/``frag_prim``/``frag_weight`` [S, K], ``at`` state, ``points`` [S, K, 1, 3],
-    ``point_ok`` [S, K, 1], ``tests`` [S, 2], ``overflow`` [S], ``culled_full`` [S].
+    Returns a dict of per-sample arrays: ``dirs`` [S, 3], ``frag_t``/``frag_prim``/
+    ``frag_weight`` [S, K], ``at`` state, ``points`` [S, K, 1, 3], ``point_ok`` [S, K, 1],
+    ``tests`` [S, 2], ``overflow`` [S], ``culled_full`` [S].
     """
-    origin, dirs = tile_rays(cam, px, py, rate, seed=seed)
-    dirs = dirs.reshape(-1, 3)
+    origin, dirs = sample_rays(cam, jnp.maximum(px, 0), py, sub, rate, seed=seed)
     num = dirs.shape[0]
+    real = jnp.sum((px >= 0).astype(jnp.int32))
     origins = jnp.broadcast_to(origin[None, :], (num, 3))
     kernel = closest_kernel(tree, prims, origins, dirs, k=k, at_nodes=at_nodes, cutoff=cutoff,
                             factor=factor, hit_buffer=hit_buffer, opaque_cut=opaque_cut,
                             visits_per_step=visits_per_step)
     if plain:
-        res = run_plain(kernel, num, num)
+        res = run_plain(kernel, real, num, idle=True)
     else:
-        res, _ = run_pool(kernel, num, num, lanes=lanes, refill_every=refill_every)
+        res, _ = run_pool(kernel, real, num, lanes=lanes, refill_every=refill_every, idle=True)
     ok = res["frag_prim"] >= 0
     prim = jnp.maximum(res["frag_prim"], 0)
     t = jnp.where(ok, res["frag_t"], 0.0)

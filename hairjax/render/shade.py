@@ -32,18 +32,19 @@ import jax.numpy as jnp
 MIN_LIGHT_DIST = 1e-6
 
 
-def ordered_sum(x, axis=-1):
+def ordered_sum(x, axis=-1, xp=jnp):
     """Sum along ``axis`` in a fixed pairwise order (halving, zero-padded to a power of two).
 
     ``jnp.sum`` leaves the order to XLA, which picks it from the whole array's shape, so the same
     pixel summed inside tiles of different sizes could differ in the last bit; with this order
-    every image is bit-identical whatever the tile size.
+    every image is bit-identical whatever the tile size. ``xp=numpy`` sums on the host, in the
+    same order and precision.
     """
-    x = jnp.moveaxis(jnp.asarray(x), axis, 0)
+    x = xp.moveaxis(xp.asarray(x), axis, 0)
     n = x.shape[0]
     size = 1 << max(0, (n - 1).bit_length())
     if size != n:
-        x = jnp.concatenate([x, jnp.zeros((size - n,) + x.shape[1:], x.dtype)])
+        x = xp.concatenate([x, xp.zeros((size - n,) + x.shape[1:], x.dtype)])
     while x.shape[0] > 1:
         half = x.shape[0] // 2
         x = x[:half] + x[half:]

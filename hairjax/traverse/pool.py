@@ -61,12 +61,19 @@ def _select(mask, new, old):
     return jax.tree_util.tree_map(sel, new, old)
 
 
-def run_pool(kernel, num_items, capacity, *, lanes=2048, refill_every=4):
+def _idle_rows(emit, init, capacity):
+    """[capacity, ...] copies of what a lane that never started emits (``init(-1)``)."""
+    idle = emit(init(jnp.int32(-1)))
+    return jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (capacity,) + a.shape), idle)
+
+
+def run_pool(kernel, num_items, capacity, *, lanes=2048, refill_every=4, idle=False):
     """Results of ``kernel`` for items ``0 .. num_items-1`` (``num_items`` may be traced).
 
     ``capacity`` (static) sizes the output arrays; items at or beyond ``num_items`` are never
-    started and their output rows stay zero. Returns (results pytree [capacity, ...], steps):
-    steps is the number of pool steps taken (for utilisation reports).
+    started and their output rows stay zero, or, with ``idle``, hold an idle lane's result (an
+    empty sample: no fragments, as a ray that hit nothing). Returns (results pytree
+    [capacity, ...], steps): steps is the number of pool steps taken (for utilisation reports).
     """
     kern = Kernel(*kernel)
     init, step, done, emit = kern[:4]
@@ -78,7 +85,8 @@ def run_pool(kernel, num_items, capacity, *, lanes=2048, refill_every=4):
     valid = item < num_items
     state = jax.vmap(init)(jnp.where(valid, item, -1))
     template = jax.eval_shape(emit, jax.tree_util.tree_map(lambda a: a[0], state))
-    out = jax.tree_util.tree_map(lambda s: jnp.zeros((capacity,) + s.shape, s.dtype), template)
+    out = (_idle_rows(emit, init, capacity) if idle else
+           jax.tree_util.tree_map(lambda s: jnp.zeros((capacity,) + s.shape, s.dtype), template))
     vstep, vdone, vemit, vinit = (jax.vmap(f) for f in (step, done, emit, init))
 
     def cond(carry):
@@ -105,10 +113,11 @@ def run_pool(kernel, num_items, capacity, *, lanes=2048, refill_every=4):
     return _finisher(kern)(carry[4]), carry[5]
 
 
-def run_plain(kernel, num_items, capacity):
+def run_plain(kernel, num_items, capacity, *, idle=False):
     """Reference path: every item its own vmapped while_loop (all lanes wait for the slowest).
 
-    Items at or beyond ``num_items`` are not run; their rows are zero, as in ``run_pool``.
+    Items at or beyond ``num_items`` are not run; their rows are zero, or an idle lane's result
+    with ``idle``, as in ``run_pool``.
     A buffered kernel runs the same loop written out (vmap of a while_loop is a while_loop
     over the batch that keeps finished lanes unchanged), so that its flush is pool-wide.
     """
@@ -129,6 +138,8 @@ def run_plain(kernel, num_items, capacity):
         state = lax.while_loop(lambda s: jnp.any(~vdone(s)), body,
                                jax.vmap(init)(jnp.where(keep, idx, -1)))
         res = _finisher(kern)(jax.vmap(emit)(state))
+    if idle:  # the items not run started as idle lanes (init(-1)): their rows are that already
+        return res
     return jax.tree_util.tree_map(
         lambda a: jnp.where(keep.reshape((-1,) + (1,) * (a.ndim - 1)), a, jnp.zeros_like(a)), res
     )
