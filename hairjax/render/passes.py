@@ -5,7 +5,7 @@ hit, a weight (coverage x (1 - transparency)), the adaptive-transparency state, 
 points per fragment (Q = 1 for a ray, 3-4 stored points for a cone). The passes:
 
 * transmittance: one shadow ray per valid shading point and light, compacted into one queue and
-  run through the lane pool (``shadow_kernel``);
+  run through the lane pool (``shadow_kernel_of``);
 * shading: Phong with the hair tangent at each point, averaged over the fragment's points, then
   composited with the visibility the AT structure gives at the fragment's depth (or, for the
   cone's composite "mask", the coverage mask's, ``render.mask``).
@@ -23,7 +23,7 @@ import numpy as np
 from hairjax.render import at as atmod
 from hairjax.render import shade as shademod
 from hairjax.render import sparse
-from hairjax.traverse.anyhit import shadow_kernel
+from hairjax.traverse.anyhit import shadow_kernel_of
 from hairjax.traverse.closest import FAR
 from hairjax.traverse.pool import run_pool
 
@@ -85,16 +85,20 @@ def transmittance_pass(tree, prims, lights, points, point_prim, point_ok, *, thr
     s, k, q, _ = points.shape
     nl = lights.count
     flat_p = points.reshape(-1, 3)
-    towards, dist, _ = jax.vmap(lambda p: _towards(lights, p))(flat_p)  # [SKQ, NL, 3], [SKQ, NL]
-    prim = jnp.broadcast_to(point_prim[:, :, None, None], (s, k, q, nl)).reshape(-1)
+    flat_prim = point_prim.reshape(-1)
     mask = jnp.broadcast_to(point_ok[..., None], (s, k, q, nl)).reshape(-1)
     cap = mask.shape[0]
     (idx,) = jnp.nonzero(mask, size=cap, fill_value=0)
     num = jnp.sum(mask.astype(jnp.int32))
-    origins = jnp.repeat(flat_p, nl, axis=0)[idx]
-    dirs = towards.reshape(-1, 3)[idx]
-    tmaxs = dist.reshape(-1)[idx]
-    kernel = shadow_kernel(tree, prims, origins, dirs, tmaxs, prim[idx], threshold=threshold)
+
+    def ray_of(i):  # queue entry i: slot idx[i] = (point, light), made when a lane takes it
+        slot = idx[i]
+        point, j = slot // nl, slot % nl
+        p = flat_p[point]
+        towards, tmax = shademod.light_direction(_light(lights, j), (p[0], p[1], p[2]))
+        return p, jnp.stack(towards), jnp.minimum(tmax, FAR), flat_prim[point // q]
+
+    kernel = shadow_kernel_of(tree, prims, ray_of, threshold=threshold)
     res, _ = run_pool(kernel, num, cap, lanes=lanes, refill_every=refill_every)
     live = jnp.arange(cap) < num
     trans = jnp.zeros((cap,), jnp.float32).at[jnp.where(live, idx, cap)].set(

@@ -60,19 +60,27 @@ def shadow_kernel(tree, prims, origins, dirs, tmaxs, skip_prims, *, threshold=0.
     rays skip neighbouring strands; excluding the segment it starts on is exact. Its strand
     neighbours at a joint are different segments and may still (correctly) shadow it.
     """
+    return shadow_kernel_of(tree, prims, lambda i: (origins[i], dirs[i], tmaxs[i], skip_prims[i]),
+                            threshold=threshold, nodes_per_step=nodes_per_step)
+
+
+def shadow_kernel_of(tree, prims, ray_of, *, threshold=0.05, nodes_per_step=NODES_PER_STEP):
+    """``shadow_kernel`` whose rays come from ``ray_of(item) -> (origin [3], unit dir [3], tmax,
+    skip prim)``, made when a lane takes the item: a queue of mostly empty slots then costs its
+    real rays alone (``passes.transmittance_pass``)."""
     if nodes_per_step < 1:
         raise ValueError(f"nodes_per_step must be >= 1, got {nodes_per_step}")
     num_nodes = tree.num_nodes
 
     def init(item):
         live = item >= 0
-        i = jnp.maximum(item, 0)
+        o, d, tmax, skip = ray_of(jnp.maximum(item, 0))
         return ShadowLane(
             node=jnp.where(live, 0, num_nodes).astype(jnp.int32),
-            o=origins[i],
-            d=dirs[i],
-            tmax=tmaxs[i],
-            skip_prim=skip_prims[i],
+            o=o,
+            d=d,
+            tmax=tmax,
+            skip_prim=skip,
             trans=jnp.float32(1.0),
             tests=jnp.zeros((2,), jnp.int32),
         )
