@@ -292,19 +292,27 @@ def test_readme_embeds_the_experiment_key_table():
     assert reference_markdown() in readme
 
 
-def test_every_render_of_a_method_in_a_table_gets_the_tiles_of_its_highest_rate():
-    # so that all rates of a scene share compiled passes (tests/test_compile_cache.py)
+def test_renders_of_a_method_share_the_tile_of_its_highest_rate_where_little_is_padding():
+    # so that its rates share compiled passes (tests/test_compile_cache.py), without padding
+    # that would show in a small render's time unless the spec asks for it
     from hairjax.experiments.cache import RenderCache, render_key
-    from hairjax.experiments.runner import Runner
+    from hairjax.experiments.runner import PAD_LIMIT, Runner
 
-    spec = spec_from_dict(_toml(CONFIGS / "table2.toml"), "cpu", "table2")
+    raw = _toml(CONFIGS / "table2.toml")
+    spec = spec_from_dict(raw, "cpu", "table2")
     run = Runner(spec, RenderCache("/nonexistent", read=False))
     px = spec.width * spec.height
-    assert run.tile_samples("cone") == px * max(spec.sweep_rates) ** 2 == px * 16
-    assert run.tile_samples("ray") == px * spec.reference_rate ** 2
-    one, four = (run.config("straight", "aabb", "cone", r) for r in (1, 4))
-    assert one.render.tile_samples == four.render.tile_samples == px * 16
+    cone = px * max(spec.sweep_rates) ** 2
+    sizes = {r: run.config("straight", "aabb", "cone", r).render.tile_samples for r in (1, 3, 4)}
+    assert sizes == {1: 0, 3: 0, 4: cone}  # 3x3 would be 44% padding in the 4x4's tile
+    assert 9 < 16 * (1 - PAD_LIMIT)
+    ref = run.config("straight", "aabb", "ray", spec.reference_rate).render.tile_samples
+    assert ref == px * spec.reference_rate ** 2
+    raw["presets"]["cpu"]["share_tiles"] = True
+    shared = Runner(spec_from_dict(raw, "cpu", "table2"), RenderCache("/nonexistent"))
+    assert {shared.config("straight", "aabb", "cone", r).render.tile_samples
+            for r in (1, 2, 3, 4)} == {cone}
     # The tiling is not part of a render's cache key: another table's tiles share its renders.
-    other = one.with_render(tile_samples=123)
-    assert render_key(other, 0) == render_key(one, 0)
+    one = shared.config("straight", "aabb", "cone", 1)
+    assert render_key(one.with_render(tile_samples=0), 0) == render_key(one, 0)
     assert render_key(one.with_render(rate=2), 0) != render_key(one, 0)

@@ -93,6 +93,11 @@ class Render:
         return d
 
 
+# The most of a render's tile that may be padding when it takes the tile of its method's highest
+# rate (``Runner.tile_samples``): at or below it the padding's cost is within the timings' noise.
+PAD_LIMIT = 0.2
+
+
 class Runner:
     def __init__(self, spec: Spec, cache: RenderCache, *, progress=False, log=None):
         self.spec = spec
@@ -184,20 +189,30 @@ class Runner:
         return cam, {"frame": [frame_w, frame], "window": [s.width, s.height],
                      "footprint_vs_paper": 1024 / frame, "fov": fov, "frame_fov": c.fov}
 
-    def tile_samples(self, method: str) -> int:
-        """Samples per tile for every render of ``method``: those of its highest rate in the
-        spec, so that all its rates share compiled passes (``render.tile_samples``; the lower
-        rates' spare samples are padding, the images the same). Its memory budget still caps
-        the tile."""
+    def tile_samples(self, scene: str, method: str, rate: int) -> int:
+        """``render.tile_samples`` for a render of ``method`` at ``rate``: the tile of the
+        method's highest rate in the spec (within the memory budget), so that its rates share
+        compiled passes; 0 (the render's own tiles) where that tile would be more than
+        ``PAD_LIMIT`` padding, unless the spec's ``share_tiles`` asks for it anyway. A padding
+        sample is never traced, but the passes' set-up still spends ~2-4 us on each (the cone
+        1x1 on a 48x48 window of the default groom: 0.14 s alone, 0.41 s in the 4x4's tile),
+        which would show in the timings of a small render."""
         s = self.spec
         top = max((*s.rates, *s.sweep_rates) if method == "cone" else
                   (*s.ray_rates, s.reference_rate))
-        return s.width * s.height * top * top
+        probe = self.config(scene, s.bvh[0], method, top, tile_samples=0)
+        ppf = probe.render.shading_points if method == "cone" else 1
+        cap = min(s.width * s.height * top * top, driver.budget_samples(probe, ppf))
+        own = min(s.width * s.height * rate * rate, cap)
+        return cap if s.share_tiles or own >= (1.0 - PAD_LIMIT) * cap else 0
 
-    def config(self, scene: str, bvh: str, method: str, rate: int, coverage=None, seed=0):
+    def config(self, scene: str, bvh: str, method: str, rate: int, coverage=None, seed=0,
+               tile_samples=None):
         raw, _ = self._base(scene)
+        if tile_samples is None:
+            tile_samples = self.tile_samples(scene, method, rate)
         render = {**raw.get("render", {}), "method": method, "rate": rate, "bvh": bvh,
-                  "seed": seed, "tile_samples": self.tile_samples(method)}
+                  "seed": seed, "tile_samples": tile_samples}
         if coverage is not None:
             render["coverage"] = coverage
         return config_from_dict({**raw, "render": render}, self.spec.overrides,

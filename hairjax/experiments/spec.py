@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hairjax.config import _Bad, _Check, _Ctx, _fmt, _int, _num, procedural_names
+from hairjax.config import _Bad, _bool, _Check, _Ctx, _fmt, _int, _num, procedural_names
 from hairjax.errors import ConfigError
 
 __all__ = ["PRESETS", "SCENE_DIR", "TABLES", "Spec", "load_spec", "scene_names", "spec_from_dict"]
@@ -125,6 +125,10 @@ class Spec:
                           "seed: cone RMS <= the reference's mean seed-to-seed RMS (needs repeats "
                           ">= 2, else the threshold); threshold: cone RMS <= equivalence_threshold")
     equivalence_threshold: float = _f(1.5, _num(0.0, lo_open=True), "percent RMS")
+    share_tiles: bool = _f(False, _bool, "pad every render of a method to the tile of its "
+                           "highest rate, so that all its rates share compiled passes (far less "
+                           "compiling; the padding adds ~2-4 us per padded sample to the lower "
+                           "rates' times); false pads only tiles at least 80% full")
     overrides: tuple[str, ...] = _f((), _sets, "render-config overrides for every render, as "
                                     "--set takes them")
 
