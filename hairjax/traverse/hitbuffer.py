@@ -44,9 +44,21 @@ def drain(state, bufs, n, insert):
 
 def drain_all(state, bufs, n, insert):
     """``drain`` for a batch of items: ``state`` a dict of [C, ...] arrays, ``bufs`` [C, B]
-    arrays, ``n`` [C]. Slot j goes into the items holding a j-th entry (``sparse.map_where``)
-    when at most C / 8 of them do (a pool-wide branch), else into all C under the mask, as
-    ``drain`` does."""
+    arrays, ``n`` [C]. Only the items holding a buffered hit are drained, gathered
+    (``sparse.map_where``): a tile's padding and the rays with nothing left buffered then cost
+    one pass over the counts, not B."""
+
+    def rows_with_hits(rows):
+        return _drain_rows(jax.tree_util.tree_map(lambda a: a[rows], state),
+                           tuple(b[rows] for b in bufs), n[rows], insert)
+
+    return sparse.map_where(n > 0, rows_with_hits, state)
+
+
+def _drain_rows(state, bufs, n, insert):
+    """``drain_all`` of gathered items: slot j goes into the items holding a j-th entry
+    (``sparse.map_where``) when at most 1/8 of them do (a branch for them all), else into all
+    under the mask, as ``drain`` does."""
     num, slots = bufs[0].shape
     width = max(1, num // 8)
     vinsert = jax.vmap(insert)
