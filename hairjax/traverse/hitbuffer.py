@@ -13,7 +13,10 @@ off: on opaque straight.hair most rays end with a hit or two buffered, and that 
 the ray trace pass. Gathered, it took 208 -> ~89 ms of the pass's 952 -> 758 ms (summed over
 both devices, medians of 3 profiled renders, `experiments/profile_passes.py`;
 experiments/results/cpu/profile_ray_256.md). The items it skips are the ones the full drain
-masks, so the results are the same.
+masks, so the results are the same. It also gathers, once, the items holding any buffered hit
+before those per-slot passes (session 11): the rest (rays whose buffers the walk had already
+flushed, missed rays, a tile's padding) had taken slot 0's full-width insert, and the trace
+passes of the default job ran 15-35% faster without it.
 """
 
 from __future__ import annotations
