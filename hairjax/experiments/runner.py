@@ -194,9 +194,9 @@ class Runner:
         method's highest rate in the spec (within the memory budget), so that its rates share
         compiled passes; 0 (the render's own tiles) where that tile would be more than
         ``PAD_LIMIT`` padding, unless the spec's ``share_tiles`` asks for it anyway. A padding
-        sample is never traced, but the passes' set-up still spends ~2-4 us on each (the cone
-        1x1 on a 48x48 window of the default groom: 0.14 s alone, 0.41 s in the 4x4's tile),
-        which would show in the timings of a small render."""
+        sample is never traced, but the passes' set-up still spends ~1-3 us on each (table2's
+        cpu preset, curly's cone 1x1: 0.14 s alone, 0.27 s in the 4x4's tile), which would show
+        in the timings of a small render."""
         s = self.spec
         top = max((*s.rates, *s.sweep_rates) if method == "cone" else
                   (*s.ray_rates, s.reference_rate))

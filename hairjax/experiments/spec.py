@@ -127,7 +127,7 @@ class Spec:
     equivalence_threshold: float = _f(1.5, _num(0.0, lo_open=True), "percent RMS")
     share_tiles: bool = _f(False, _bool, "pad every render of a method to the tile of its "
                            "highest rate, so that all its rates share compiled passes (far less "
-                           "compiling; the padding adds ~2-4 us per padded sample to the lower "
+                           "compiling; the padding adds ~1-3 us per padded sample to the lower "
                            "rates' times); false pads only tiles at least 80% full")
     overrides: tuple[str, ...] = _f((), _sets, "render-config overrides for every render, as "
                                     "--set takes them")
