@@ -19,7 +19,7 @@ from hairjax.camera import sample_cones
 from hairjax.render.mask import mask_visibility
 from hairjax.traverse.closest import HIT_BUFFER
 from hairjax.traverse.cone import NODES_PER_STEP, cone_kernel, fragment_points
-from hairjax.traverse.pool import run_plain, run_pool
+from hairjax.traverse.pool import run_leading
 
 
 @functools.partial(
@@ -47,16 +47,12 @@ def cone_trace_pass(tree, prims, cam, px, py, sub, rate, seed, *, k, at_nodes, c
     del seed
     origin, axes, tan_half = sample_cones(cam, jnp.maximum(px, 0), py, sub, rate)
     num = axes.shape[0]
-    real = jnp.sum((px >= 0).astype(jnp.int32))
     origins = jnp.broadcast_to(origin[None, :], (num, 3))
     kernel = cone_kernel(tree, prims, origins, axes, tan_half, k=k, at_nodes=at_nodes,
                          cutoff=cutoff, factor=factor, coverage=coverage,
                          coverage_rule=coverage_rule, q=q, nodes_per_step=nodes_per_step,
                          hit_buffer=hit_buffer, points=points)
-    if plain:
-        res = run_plain(kernel, real, num, idle=True)
-    else:
-        res, _ = run_pool(kernel, real, num, lanes=lanes, refill_every=refill_every, idle=True)
+    res = run_leading(kernel, px >= 0, plain=plain, lanes=lanes, refill_every=refill_every)
     ok = res["frag_prim"] >= 0
     prim = jnp.maximum(res["frag_prim"], 0)
     points, point_ok = fragment_points(prims, origins, axes, tan_half, res["frag_t"],

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 
 from hairjax.camera import sample_rays
 from hairjax.traverse.closest import HIT_BUFFER, VISITS_PER_STEP, closest_kernel
-from hairjax.traverse.pool import run_plain, run_pool
+from hairjax.traverse.pool import run_leading
 
 
 @functools.partial(
@@ -34,15 +34,11 @@ def ray_trace_pass(tree, prims, cam, px, py, sub, rate, seed, *, k, at_nodes, cu
     """
     origin, dirs = sample_rays(cam, jnp.maximum(px, 0), py, sub, rate, seed=seed)
     num = dirs.shape[0]
-    real = jnp.sum((px >= 0).astype(jnp.int32))
     origins = jnp.broadcast_to(origin[None, :], (num, 3))
     kernel = closest_kernel(tree, prims, origins, dirs, k=k, at_nodes=at_nodes, cutoff=cutoff,
                             factor=factor, hit_buffer=hit_buffer, opaque_cut=opaque_cut,
                             visits_per_step=visits_per_step)
-    if plain:
-        res = run_plain(kernel, real, num, idle=True)
-    else:
-        res, _ = run_pool(kernel, real, num, lanes=lanes, refill_every=refill_every, idle=True)
+    res = run_leading(kernel, px >= 0, plain=plain, lanes=lanes, refill_every=refill_every)
     ok = res["frag_prim"] >= 0
     prim = jnp.maximum(res["frag_prim"], 0)
     t = jnp.where(ok, res["frag_t"], 0.0)

@@ -143,3 +143,14 @@ def run_plain(kernel, num_items, capacity, *, idle=False):
     return jax.tree_util.tree_map(
         lambda a: jnp.where(keep.reshape((-1,) + (1,) * (a.ndim - 1)), a, jnp.zeros_like(a)), res
     )
+
+
+def run_leading(kernel, live, *, plain=False, lanes=2048, refill_every=4):
+    """Results [C, ...] of ``kernel`` for the leading items where ``live`` [C] is True (the rest,
+    a tile's padding, never run: their rows are an idle lane's), by the lane pool, or by the
+    plain reference with ``plain``."""
+    num = live.shape[0]
+    real = jnp.sum(live.astype(jnp.int32))
+    if plain:
+        return run_plain(kernel, real, num, idle=True)
+    return run_pool(kernel, real, num, lanes=lanes, refill_every=refill_every, idle=True)[0]
