@@ -107,6 +107,7 @@ class Runner:
         self._prepared: dict = {}
         self._renders: dict[str, Render] = {}
         self._bases: dict[str, tuple[dict, dict]] = {}
+        self._top_tiles: dict[tuple[str, str], int] = {}  # tile_samples' top-rate tile
         self.counts = {"rendered": 0, "cached": 0, "prepared": 0}
         self.render_seconds = 0.0  # wall time of the renders made (compile included)
 
@@ -198,11 +199,14 @@ class Runner:
         cpu preset, curly's cone 1x1: 0.14 s alone, 0.27 s in the 4x4's tile), which would show
         in the timings of a small render."""
         s = self.spec
-        top = max((*s.rates, *s.sweep_rates) if method == "cone" else
-                  (*s.ray_rates, s.reference_rate))
-        probe = self.config(scene, s.bvh[0], method, top, tile_samples=0)
-        ppf = probe.render.shading_points if method == "cone" else 1
-        cap = min(s.width * s.height * top * top, driver.budget_samples(probe, ppf))
+        if (scene, method) not in self._top_tiles:  # once per scene and method, not per render
+            top = max((*s.rates, *s.sweep_rates) if method == "cone" else
+                      (*s.ray_rates, s.reference_rate))
+            probe = self.config(scene, s.bvh[0], method, top, tile_samples=0)
+            ppf = probe.render.shading_points if method == "cone" else 1
+            self._top_tiles[(scene, method)] = min(s.width * s.height * top * top,
+                                                   driver.budget_samples(probe, ppf))
+        cap = self._top_tiles[(scene, method)]
         own = min(s.width * s.height * rate * rate, cap)
         return cap if s.share_tiles or own >= (1.0 - PAD_LIMIT) * cap else 0
 

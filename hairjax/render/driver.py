@@ -364,6 +364,8 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
     clock.times["transmittance"] += vol_times["build"]
     compiled = None
     t_compile = vol_times["compile"]
+    rows = functools.partial(pixel_rows, samples_per_pixel=spp, devices=len(devices),
+                             pixels=per_tile)
     bar = _progress(len(starts), progress, f"{cfg.name} {r.method} {r.rate}x{r.rate}")
     for start in starts:
         ids, real = tile_order(start, per_tile, total, len(devices))
@@ -382,8 +384,6 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
                                   scene.prims, scene.lights, frags)
         rgb, a = clock.run("shading", compiled["shading"], scene.prims, scene.lights, frags,
                            trans, background)
-        rows = functools.partial(pixel_rows, samples_per_pixel=spp, devices=len(devices),
-                                 pixels=per_tile)
         sl = ids[real]
         image[sl] = pixel_mean(rows(rgb))[real]
         alpha[sl] = pixel_mean(rows(a))[real]
