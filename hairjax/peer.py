@@ -20,7 +20,7 @@ diffuse curves are) and written to a ``.hair`` file, rendered by hairjax's ray t
 ``scene_dict`` builds the Mitsuba scene of a prepared hairjax ``Scene``'s camera and the config's
 lights: ``direct`` integrator, ``diffuse`` BSDF, box filter, ``independent`` sampler, an ``rgba``
 film whose alpha is the coverage. ``timed_load``, ``timed_render`` and ``ray_throughput`` time
-Mitsuba for ``experiments/bench_peer.py``. Mitsuba is an optional extra (``pip install -e
+Mitsuba for ``python -m hairjax.bench.peer``. Mitsuba is an optional extra (``pip install -e
 ".[peer]"``); ``import_mitsuba`` raises ``PeerMissing`` (one line) when it is absent. Only the
 functions that take ``mi`` need it.
 """

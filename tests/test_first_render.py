@@ -1,4 +1,4 @@
-"""experiments/bench_first_render.py: `hairjax render` timed in fresh processes, cold and warm.
+"""hairjax.bench.first_render: `hairjax render` timed in fresh processes, cold and warm.
 
 One quick pair (two tiny renders in subprocesses, ~20 s): the benchmark's parts add up, and the
 warm process reuses what the cold one compiled through XLA's persistent cache, which nothing
@@ -11,10 +11,10 @@ import json
 
 import pytest
 
+from hairjax.bench import first_render as bench
 
-def test_a_warm_process_compiles_from_the_cache_the_cold_one_filled(tmp_path, capsys,
-                                                                    experiment_script):
-    bench = experiment_script("bench_first_render")
+
+def test_a_warm_process_compiles_from_the_cache_the_cold_one_filled(tmp_path, capsys):
     out = tmp_path / "first.json"
     assert bench.main(["--quick", "--json", str(out)]) == 0
     table = capsys.readouterr().out
@@ -29,8 +29,7 @@ def test_a_warm_process_compiles_from_the_cache_the_cold_one_filled(tmp_path, ca
     assert warm["prepare"] < cold["prepare"]  # the BVH build's executables are cached too
 
 
-def test_bad_arguments_and_failed_renders_are_one_line(tmp_path, capsys, experiment_script):
-    bench = experiment_script("bench_first_render")
+def test_bad_arguments_and_failed_renders_are_one_line(tmp_path, capsys):
     assert bench.main(["--repeat", "0"]) == 2
     assert capsys.readouterr().err.strip() == (
         "bench_first_render: --repeat = 0: must be at least 1")

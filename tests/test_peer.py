@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 
 from hairjax import peer
+from hairjax.bench import cone as bench_cone
+from hairjax.bench import peer as bench_peer
 from hairjax.camera import make_camera
 from hairjax.config import DEFAULT_LIGHTS, load_config
 from hairjax.hair import Hair, segments_of
@@ -156,46 +158,42 @@ def test_mitsuba_image_orientation_matches_hairjax_camera(tmp_path):
         assert cols.size and abs(cols.mean() + 0.5 - 0.5 * (c0 + c1)) < 1.0
 
 
-def test_bench_peer_cone_set_rows_take_validated_render_settings(capsys, experiment_script):
-    bench = experiment_script("bench_peer")
+def test_bench_peer_cone_set_rows_take_validated_render_settings(capsys):
     cfg = load_config(ROOT / "configs" / "default.toml")
-    c = bench.cone_config(cfg, 2, "coverage=analytic, shadows=volume,fragments=32")
+    c = bench_peer.cone_config(cfg, 2, "coverage=analytic, shadows=volume,fragments=32")
     r = c.render
     assert (r.method, r.rate, r.coverage, r.shadows, r.fragments) == ("cone", 2, "analytic",
                                                                        "volume", 32)
     assert c.scene == cfg.scene and c.camera == cfg.camera
-    assert bench.cone_config(cfg, 3, "").render == cfg.with_render(method="cone", rate=3).render
+    assert bench_peer.cone_config(cfg, 3, "").render == cfg.with_render(method="cone",
+                                                                         rate=3).render
     # A bad setting fails before any rendering (or Mitsuba import), one line, exit 2.
-    assert bench.main(["--cone-set", "coverag=analytic"]) == 2
+    assert bench_peer.main(["--cone-set", "coverag=analytic"]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "render.coverag: unknown key" in err
 
 
-def test_bench_cone_tuned_settings_are_validated_before_any_render(capsys, monkeypatch,
-                                                                  experiment_script):
-    bench = experiment_script("bench_cone")
+def test_bench_cone_tuned_settings_are_validated_before_any_render(capsys, monkeypatch):
     cfg = load_config(ROOT / "configs" / "default.toml")
-    assert bench.tuned_overrides(cfg, "cutoff=exact, fragments=32,shadow_min_weight=0.01") == {
-        "cutoff": "exact", "fragments": 32, "shadow_min_weight": 0.01}
-    assert bench.tuned_overrides(cfg, "") == {}
+    tuned = bench_cone.tuned_overrides(cfg, "cutoff=exact, fragments=32,shadow_min_weight=0.01")
+    assert tuned == {"cutoff": "exact", "fragments": 32, "shadow_min_weight": 0.01}
+    assert bench_cone.tuned_overrides(cfg, "") == {}
     # a typo is one line and exit 2, not a traceback after the references' minutes
-    monkeypatch.setattr(bench, "prepare", lambda *_: pytest.fail("rendered before validating"))
-    assert bench.main(["--quick", "--tuned", "fragmnts=32"]) == 2
+    monkeypatch.setattr(bench_cone, "prepare", lambda *_: pytest.fail("rendered before validating"))
+    assert bench_cone.main(["--quick", "--tuned", "fragmnts=32"]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "render.fragmnts: unknown key" in err
 
 
-def test_bench_peer_notes_rays5_rows_that_drop_most_hair(experiment_script):
-    bench = experiment_script("bench_peer")
-
+def test_bench_peer_notes_rays5_rows_that_drop_most_hair():
     def stats(mine, theirs):
         return {"iou": 0.0, "mean_abs_diff": 0.0, "mean_alpha_a": mine, "mean_alpha_b": theirs}
 
     rows = [("hairjax ray 4x4", stats(0.01, 0.2)),  # not a cone row: never noted
             ("hairjax cone rays5 2x2", stats(0.021, 0.200)),
             ("hairjax cone analytic 2x2", stats(0.05, 0.2))]
-    (line,) = bench.dropped_hair_notes(rows)
+    (line,) = bench_peer.dropped_hair_notes(rows)
     assert line.startswith("note: hairjax cone rays5 2x2 covers 0.021 of the image against "
                            "Mitsuba's 0.200") and "coverage rule" in line
     # At half Mitsuba's coverage or more (the 512x512 check: 0.99 IoU) nothing is printed.
-    assert bench.dropped_hair_notes([("hairjax cone rays5 2x2", stats(0.1, 0.2))]) == []
+    assert bench_peer.dropped_hair_notes([("hairjax cone rays5 2x2", stats(0.1, 0.2))]) == []

@@ -1,8 +1,10 @@
-"""experiments/profile_passes.py: exclusive op times from profiler events, and one real profile."""
+"""hairjax.bench.profile_passes: exclusive op times from profiler events, and one real profile."""
 
 import json
 
 import pytest
+
+from hairjax.bench import profile_passes as prof
 
 
 def ev(name, ts, dur, tid=1, module=None):
@@ -12,8 +14,7 @@ def ev(name, ts, dur, tid=1, module=None):
     return e
 
 
-def test_exclusive_times_charge_each_op_its_own_span(experiment_script):
-    prof = experiment_script("profile_passes")
+def test_exclusive_times_charge_each_op_its_own_span():
     events = [
         ev("ThunkExecutor::Execute", 0, 200),  # a runtime span: a parent, never charged
         ev("while.1", 10, 100, module="jit_f"),
@@ -34,24 +35,21 @@ def test_exclusive_times_charge_each_op_its_own_span(experiment_script):
     assert sum(o["share"] for o in prof.summarise(t, top=0)[0]["ops"]) == pytest.approx(1.0)
 
 
-def test_median_times_per_op_over_runs(experiment_script):
-    prof = experiment_script("profile_passes")
+def test_median_times_per_op_over_runs():
     runs = [{("m", "a"): [4, 10.0], ("m", "b"): [1, 5.0]},
             {("m", "a"): [4, 30.0]},
             {("m", "a"): [5, 20.0], ("m", "b"): [1, 7.0]}]
     assert prof.median_times(runs) == {("m", "a"): [5, 20.0], ("m", "b"): [1, 5.0]}
 
 
-def test_missing_passes_names_the_dropped_ones(experiment_script):
-    prof = experiment_script("profile_passes")
+def test_missing_passes_names_the_dropped_ones():
     rows = [{"module": "jit_ray_trace_pass"}, {"module": "jit__shade"}]
     timings = {"trace": 1.0, "transmittance": 0.5, "shading": 0.2}
     assert prof.missing_passes(rows, timings) == ["transmittance"]
     assert prof.missing_passes(rows, {**timings, "transmittance": 0.0}) == []
 
 
-def test_quick_profile_finds_every_pass(experiment_script, tmp_path, capsys):
-    prof = experiment_script("profile_passes")
+def test_quick_profile_finds_every_pass(tmp_path, capsys):
     out = tmp_path / "prof.json"
     assert prof.main(["--quick", "--top", "3", "--repeat", "2", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
@@ -64,8 +62,7 @@ def test_quick_profile_finds_every_pass(experiment_script, tmp_path, capsys):
     assert "timings s: trace" in printed.out and "no events" not in printed.err
 
 
-def test_bad_override_is_one_line_and_exit_2(experiment_script, capsys):
-    prof = experiment_script("profile_passes")
+def test_bad_override_is_one_line_and_exit_2(capsys):
     assert prof.main(["--quick", "--set", "render.nope=1"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("profile_passes:") and "nope" in err and "\n" not in err

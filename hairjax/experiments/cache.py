@@ -3,8 +3,8 @@
 The key is a SHA-256 of everything a render's pixels and times depend on: the full resolved
 render config (scene, camera, image, render settings, lights, shading), the frame index, the
 content of the ``.hair`` file when there is one, a fingerprint of the renderer's source (every
-``hairjax/**/*.py`` but the experiment and CLI code, and for a ray render also but the cone-only
-modules, so a changed tracer never reuses an old image while a cone-tracer edit keeps the
+``hairjax/**/*.py`` but the experiment, benchmark and CLI code, and for a ray render also but
+the cone-only modules, so a changed tracer never reuses an old image while a cone-tracer edit keeps the
 expensive references) and the jax backend and device kind (a GPU time never stands in for a CPU one). A re-run
 therefore reuses a reference (or any other render) exactly when it would have rendered the same
 thing; ``--rerender`` ignores what is stored and replaces it.
@@ -26,7 +26,7 @@ from hairjax.render.output import write_outputs
 __all__ = ["RenderCache", "code_fingerprint", "default_cache_dir", "environment", "render_key"]
 
 _PACKAGE = Path(__file__).resolve().parents[1]
-_NOT_RENDERER = ("experiments", "cli.py")
+_NOT_RENDERER = ("experiments", "bench", "cli.py")
 # Modules only the cone tracer runs: an edit to them leaves ray renders (the references) valid.
 CONE_ONLY = ("render/conetrace.py", "traverse/cone.py", "geometry/cone.py",
              "geometry/coverage.py")
@@ -35,7 +35,7 @@ CONE_ONLY = ("render/conetrace.py", "traverse/cone.py", "geometry/cone.py",
 @functools.lru_cache(maxsize=4)
 def code_fingerprint(method: str = "cone") -> str:
     """Hash of the renderer source a ``method`` render runs: every hairjax/**/*.py but the
-    experiment and CLI code and, for "ray", the cone-only modules (``CONE_ONLY``)."""
+    experiment, benchmark and CLI code and, for "ray", the cone-only modules (``CONE_ONLY``)."""
     h = hashlib.sha256()
     for p in sorted(_PACKAGE.rglob("*.py")):
         rel = p.relative_to(_PACKAGE).as_posix()

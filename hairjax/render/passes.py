@@ -155,7 +155,7 @@ def point_colors(point_color, view_dirs, frag_prim, points, point_ok, trans):
 
     Only the real points are shaded (``sparse.map_where``): on the default job's cone 2x2 6% of
     the slots are, and shading every slot in place was ~77% of the shading pass
-    (experiments/profile_passes.py).
+    (``python -m hairjax.bench.profile_passes``).
     """
     s, k, q = point_ok.shape
     ok = point_ok.reshape(-1)

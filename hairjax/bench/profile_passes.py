@@ -1,9 +1,9 @@
 """Where a render's time goes, XLA op by XLA op: jax's profiler over one render, after a compiling one.
 
-    python experiments/profile_passes.py                          # configs/default.toml
-    python experiments/profile_passes.py configs/scenes/straight_real.toml \
+    python -m hairjax.bench.profile_passes                          # configs/default.toml
+    python -m hairjax.bench.profile_passes configs/scenes/straight_real.toml \
         --set image.width=256 --set image.height=256 --set render.method=ray --set render.rate=1
-    python experiments/profile_passes.py --quick                  # a tiny groom, seconds
+    python -m hairjax.bench.profile_passes --quick                  # a tiny groom, seconds
 
 Each XLA:CPU thunk (a fusion, a while loop, a gather) is a profiler event carrying its executable
 (``hlo_module``: ``jit_ray_trace_pass``, ``jit__transmittance``, ...) and its HLO op name. The
@@ -27,20 +27,13 @@ import argparse
 import collections
 import gzip
 import json
-import os
 import sys
 import tempfile
 from pathlib import Path
 
-os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count()}")
-ROOT = Path(__file__).resolve().parents[1]
-try:
-    import hairjax  # noqa: F401
-except ImportError:  # a stale editable install: run from the checkout
-    sys.path.insert(0, str(ROOT))
-
 import jax
 
+from hairjax.bench import ROOT, host_devices
 from hairjax.config import load_config
 from hairjax.errors import HairjaxError
 from hairjax.render import driver
@@ -153,9 +146,6 @@ def main(argv=None) -> int:
     p.add_argument("--repeat", type=int, default=3, help="profiled renders; per-op medians")
     p.add_argument("--json", type=Path, help="also write every op's figures here")
     args = p.parse_args(argv)
-    from hairjax import cli
-
-    cli._one_device_per_core()
     try:
         cfg = load_config(args.config, (QUICK if args.quick else []) + args.set)
     except HairjaxError as e:
@@ -164,6 +154,7 @@ def main(argv=None) -> int:
     if args.repeat < 1:
         print(f"profile_passes: --repeat must be >= 1, not {args.repeat}", file=sys.stderr)
         return 2
+    host_devices()
     times, timings = profile_render(cfg, args.repeat)
     rows = summarise(times, args.top)
     print(f"median of {args.repeat} profiled renders; the last one's timings s: " + ", ".join(f"{k} {v:.3f}" for k, v in timings.items()

@@ -1,9 +1,9 @@
-"""First render including compilation (issue 8, item 4): ``hairjax render`` in a fresh process.
+"""First render including compilation: ``hairjax render`` in a fresh process, cold and warm.
 
-    python experiments/bench_first_render.py                  # configs/default.toml, 3 + 3 runs
-    python experiments/bench_first_render.py configs/default.toml --set render.method=ray \
+    python -m hairjax.bench.first_render                  # configs/default.toml, 3 + 3 runs
+    python -m hairjax.bench.first_render configs/default.toml --set render.method=ray \
         --set render.rate=4
-    python experiments/bench_first_render.py --quick          # a tiny groom, 1 + 1 run (seconds)
+    python -m hairjax.bench.first_render --quick          # a tiny groom, 1 + 1 run (seconds)
 
 Each repeat runs the CLI twice in new processes: "cold" with an empty XLA persistent cache
 (``HAIRJAX_XLA_CACHE`` pointed at a fresh folder: the first render on a new machine), then
@@ -25,7 +25,8 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+from hairjax.bench import ROOT
+
 PARTS = ("process", "wall", "prepare", "compile", "passes")
 
 
@@ -75,7 +76,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=None, help="cold + warm pairs (3; quick 1)")
     ap.add_argument("--quick", action="store_true",
                     help="a 1%% groom at 48x48, one pair (a smoke test of the benchmark)")
-    ap.add_argument("--target", type=float, default=10.0, help="seconds (issue 8: 10)")
+    ap.add_argument("--target", type=float, default=10.0, help="seconds (10)")
     ap.add_argument("--json", default=None, help="write the runs and medians here")
     args = ap.parse_args(argv)
     if args.repeat is not None and args.repeat < 1:

@@ -1,8 +1,8 @@
 """hairjax vs Mitsuba 3 on the same hair, camera, lights and resolution, in one process.
 
-    python experiments/bench_peer.py --quick     # procedural groom at 32x32, a few minutes
-    python experiments/bench_peer.py             # straight.hair + procedural at 256, IoU at 512
-    python experiments/bench_peer.py --ref-rate 16 --scenes straight   # measure the 16x16 ref
+    python -m hairjax.bench.peer --quick     # procedural groom at 32x32, a few minutes
+    python -m hairjax.bench.peer             # straight.hair + procedural at 256, IoU at 512
+    python -m hairjax.bench.peer --ref-rate 16 --scenes straight   # measure the 16x16 ref
 
 Needs the ``peer`` extra (``pip install -e ".[peer]"``) and, for ``llvm_ad_rgb``, libLLVM >= 19
 (``apt-get install libllvm19``; found automatically or via DRJIT_LIBLLVM_PATH, see PEER.md).
@@ -24,12 +24,12 @@ compiling call; ratios are hairjax / Mitsuba from this one run (the machine is n
   the reference is rendered at RxR and its 16x16 time is ESTIMATED as time x 256 / R^2 (marked
   "est."): its cost per sample does not depend on the rate. Each --cone-set adds a cone row
   with those render settings (e.g. the analytic coverage, or ``shadows=volume``). Whether a
-  cone row is of 16x16 quality is not measured here: ``bench_cone.py --set
+  cone row is of 16x16 quality is not measured here: ``python -m hairjax.bench.cone --set
   scene.transparency=0`` measures its RMS against the 16x16 reference on the same opaque hair
-  (session 6, opaque straight.hair at 256x256: no cone setting reaches it at 2x2; the tuned
-  analytic cone does at 4x4; experiments/results/cpu/cone_opaque_256.md).
+  (opaque straight.hair at 256x256: no cone setting reaches it at 2x2; the tuned analytic cone
+  does at 4x4; docs/notes/cone-on-opaque-hair.md).
 * hairjax's BVH is --bvh for both scenes (default "aabb", the config default: the faster tree
-  to render, as the paper's Table 5 found; the scene configs name it too since session 10).
+  to render, as the paper's Table 5 found; the scene configs name it too).
 * geometry: IoU of the alpha > 0.5 masks and mean |alpha difference| at --iou-size, hairjax ray
   (--iou-rate) and cone against Mitsuba at iou-rate^2 spp, and Mitsuba seed 0 vs seed 1 at the
   same spp as the noise floor.
@@ -47,15 +47,8 @@ import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count()}")
-ROOT = Path(__file__).resolve().parents[1]
-try:
-    import hairjax  # noqa: F401
-except ImportError:  # a stale editable install: run from the checkout
-    sys.path.insert(0, str(ROOT))
-
-
 from hairjax import peer
+from hairjax.bench import ROOT, host_devices
 from hairjax.camera import make_camera
 from hairjax.config import config_from_dict, data_dir, load_config
 from hairjax.errors import HairjaxError
@@ -205,7 +198,7 @@ def ratio_table(label, mits, hj, args):
                  f"{ref['compile_s']:.1f}, cone {hj['cones'][0][1]['compile_s']:.1f}; " + ", ".join(
                      f"Mitsuba {v} first render {mits[v]['first_s']:.2f}" for v in vs))
     lines.append("a cone row is of 16x16 quality only at or above its equivalent rate on this "
-                 "hair: bench_cone.py --set scene.transparency=0 measures it")
+                 "hair: python -m hairjax.bench.cone --set scene.transparency=0 measures it")
     lines.append(f"shadow rays per camera sample: hairjax {ref['shadow_rays'] / ref['samples']:.2f}"
                  + "".join(f", Mitsuba {v} {mits[v]['shadow_rays'] / mits[v]['rays']:.2f}"
                            for v in vs if "rays" in mits[v]))
@@ -362,6 +355,7 @@ def main(argv=None) -> int:
     except peer.PeerMissing as e:
         print(f"bench_peer: {e}", file=sys.stderr)
         return 2
+    host_devices()
     import jax
 
     print(f"# bench_peer {'quick' if q else 'full'}: mitsuba {mi.__version__}, jax "

@@ -1,7 +1,7 @@
-"""The prepared GPU check (issue 8): the paper's renders on one accelerator, against its GTX 780 Ti.
+"""The prepared GPU check: the paper's renders on one accelerator, against its GTX 780 Ti.
 
-    python experiments/gpu_check.py --out DIR                # on the GPU machine
-    python experiments/gpu_check.py --quick --out /tmp/g     # here: tiny procedural jobs, CPU
+    python -m hairjax.bench.gpu_check --out DIR                # on the GPU machine
+    python -m hairjax.bench.gpu_check --quick --out OUT        # here: tiny procedural jobs, CPU
 
 One process, one short run under a time budget (``--budget-s``; a device session has 15 minutes
 in all). Each job prepares its scene (BVH build timed), renders once (compile included: the
@@ -29,11 +29,10 @@ from pathlib import Path
 
 import jax
 
+from hairjax.bench import ROOT
 from hairjax.config import load_config
 from hairjax.experiments import paper_numbers
 from hairjax.render import driver
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def jobs(quick: bool):
@@ -73,7 +72,7 @@ def run_job(name, path, sets, lanes):
 def write(out_dir: Path, rows, notes, device):
     (out_dir / "gpu.json").write_text(json.dumps({"device": device, "rows": rows,
                                                    "notes": notes}, indent=1))
-    intro = ("`python experiments/gpu_check.py` (one run; seconds; the paper's are its GTX 780 Ti "
+    intro = ("`python -m hairjax.bench.gpu_check` (one run; seconds; the paper's are its GTX 780 Ti "
              "Table 2-3 times at 1024x1024).")
     head = ("| job | lanes | segments | prepare s | first render s (compile incl.) | steady s "
             "| trace / transmittance / shading s | node tests/px | paper s |")

@@ -1,6 +1,6 @@
 """Benchmark the BVH build: seconds per pass, compile time, throughput, SAH, hybrid memory.
 
-    python experiments/bench_bvh.py [--quick] [--scenes NAME ...] [--scale S] [--repeat N]
+    python -m hairjax.bench.bvh [--quick] [--scenes NAME ...] [--scale S] [--repeat N]
                                     [--rounds R] [--obb-storage derived|matrix|both] [--json PATH]
 
 Scenes: ``straight.hair`` (Cem Yuksel's model, found in $HAIRJAX_DATA or ../shared/data/hair;

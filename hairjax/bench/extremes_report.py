@@ -1,4 +1,4 @@
-"""Run every extreme case of ``tests/test_extremes.py`` and print the largest error per case.
+"""Run every extreme case (``hairjax.bench.extremes``) and print the largest error per case.
 
 For each case of the suite's case table: closest-k (exact cut-off) vs the float64 oracle on the
 AABB and hybrid trees (largest |dt| and |dt| / t), any-hit transmittance (largest relative
@@ -6,54 +6,43 @@ error where the oracle's answer is decidable and above the shadow threshold), th
 coverage error (cone cases), the undecidable hits (rounding-level ties, counted not checked),
 and the end-to-end render (finite, hair pixels, fragment-overflow samples in the status).
 
-    python experiments/extremes_report.py            # the default (fast) cases
-    python experiments/extremes_report.py --slow     # also 1e6 segments and the slow renders
-    python experiments/extremes_report.py --cases offset_1e6,grazing_tangent --json out.json
+    python -m hairjax.bench.extremes_report            # the default (fast) cases
+    python -m hairjax.bench.extremes_report --slow     # also 1e6 segments and the slow renders
+    python -m hairjax.bench.extremes_report --cases offset_1e6,grazing_tangent --json out.json
 
-Exit status 1 if any check outside the known library bugs (the suite's xfail marks) fails.
+Exit status 1 if any check outside the known library bugs (the cases' ``xfail``) fails. It runs on
+the CPU unless JAX_PLATFORMS says otherwise; JAX_COMPILATION_CACHE_DIR keeps its compilations.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
 import sys
 import time
 from pathlib import Path
 
-os.environ.setdefault("JAX_PLATFORMS", "cpu")
-ROOT = Path(__file__).resolve().parents[1]
+import numpy as np
 
-
-def load_suite():
-    import jax
-
-    jax.config.update("jax_numpy_rank_promotion", "raise")  # as tests/conftest.py
-    path = ROOT / "tests" / "test_extremes.py"
-    spec = importlib.util.spec_from_file_location("test_extremes", path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["test_extremes"] = mod
-    spec.loader.exec_module(mod)
-    return mod
+from hairjax.bench.extremes import cases, geo, kernels, measure, renders, truth
 
 
 def _g(x):
     return f"{x:.2g}" if isinstance(x, float) else str(x)
 
 
-def run_case(tx, case, slow):
+def run_case(case, slow):
     row = {"case": case.name, "what": case.what, "note": case.note,
-           "t_tol": f"{case.t_rtol / tx.EPS:g} eps t + {case.t_atol:g} S",
+           "t_tol": f"{case.t_rtol / truth.EPS:g} eps t + {case.t_atol:g} S",
            "trans_tol": f"{case.trans_rtol:g}", "checks": 0, "problems": {}}
     t0 = time.perf_counter()
     t_abs = t_rel = t_ratio = tr_rel = 0.0
     undecidable = 0
-    if case in tx.KERNEL_CASES:
+    if case in cases.KERNEL_CASES:
         for v in case.variants:
-            c = tx.measure_closest(case.name, v)
-            s = tx.measure_shadow(case.name, v)
+            c = measure.measure_closest(case.name, v)
+            s = measure.measure_shadow(case.name, v)
             row["checks"] += 2
             t_abs, t_rel = max(t_abs, c["t_abs"]), max(t_rel, c["t_rel"])
             t_ratio = max(t_ratio, c["t_ratio"])
@@ -68,7 +57,7 @@ def run_case(tx, case, slow):
     else:
         f_err = 0.0
         for cov in ("rays5", "analytic"):
-            m = tx.measure_cone(case.name, "aabb", cov)
+            m = measure.measure_cone(case.name, "aabb", cov)
             row["checks"] += 1
             t_abs, t_ratio = max(t_abs, m["t_abs"]), max(t_ratio, m["t_ratio"])
             if cov == "analytic":
@@ -81,7 +70,7 @@ def run_case(tx, case, slow):
                    f_tol=case.f_atol)
     row["undecidable"] = undecidable
     if case.render and (slow or not case.render_slow):
-        m = tx.measure_render(case.name)
+        m = renders.measure_render(case.name)
         row["checks"] += 1
         row.update(render="finite" if not m["problems"] else "BAD",
                    hair_pixels=m["hair_pixels"],
@@ -95,16 +84,16 @@ def run_case(tx, case, slow):
     return row
 
 
-def overflow_rows(tx):
-    """Item 2: per overflow scene, rays with > k hits vs rays that report an overflow."""
+def overflow_rows():
+    """Per overflow scene, rays with > k hits vs rays that report an overflow."""
     out = []
     for name in ("overflow_far_first", "overflow_near_first"):
-        many = sum(len(t.exact) > tx.K for t in tx.truth_primary(name))
+        many = sum(len(t.exact) > geo.K for t in kernels.truth_primary(name))
         for kernel in ("ray", "cone"):
-            m = tx._overflow_run(name, kernel)
+            m = measure.overflow_run(name, kernel)
             total = [float(x) for x in m["res"]["at"][1][:, -1]]
-            want = [float(tx.np.prod(tx.geo_of(name).tau[list(t.exact)].astype("float64")))
-                    for t in tx.truth_primary(name)]
+            want = [float(np.prod(kernels.geo_of(name).tau[list(t.exact)].astype("float64")))
+                    for t in kernels.truth_primary(name)]
             culled = m["culled"] > 0  # nodes culled beyond a full list: their hits miss AT
             err = [abs(a - b) for a, b, c in zip(total, want, culled) if not c]
             out.append({"scene": name, "kernel": kernel, "rays_over_k": many,
@@ -121,19 +110,22 @@ def main(argv=None):
     ap.add_argument("--cases", default="", help="comma-separated case names (default: all)")
     ap.add_argument("--json", default="", help="write the rows to this JSON file")
     args = ap.parse_args(argv)
-    tx = load_suite()
-    cases = [c for c in tx.CASES if args.slow or not c.slow]
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")
+    import jax
+
+    jax.config.update("jax_numpy_rank_promotion", "raise")  # as the tests run them
+    todo = [c for c in cases.CASES if args.slow or not c.slow]
     if args.cases:
         want = set(args.cases.split(","))
-        cases = [c for c in cases if c.name in want]
+        todo = [c for c in todo if c.name in want]
     t0 = time.perf_counter()
     rows = []
-    for case in cases:
-        rows.append(run_case(tx, case, args.slow))
+    for case in todo:
+        rows.append(run_case(case, args.slow))
         r = rows[-1]
         print(f"  {r['case']}: {r['checks']} checks, {len(r['problems'])} failing "
               f"({r['seconds']:.1f} s)", file=sys.stderr, flush=True)
-    known = {c.name: set(c.xfail) for c in cases}
+    known = {c.name: set(c.xfail) for c in todo}
     checks = sum(r["checks"] for r in rows)
     print(f"\n{len(rows)} extreme cases, {checks} oracle/render checks "
           f"({time.perf_counter() - t0:.0f} s)\n")
@@ -156,8 +148,8 @@ def main(argv=None):
               f"{_g(r.get('trans_rel', '-')):>10} {f:>12} {r['undecidable']:>6} "
               f"{r['render']:>7} {_g(r.get('hair_pixels', '-')):>7} "
               f"{_g(r.get('overflow_samples', '-')):>7}  {status}")
-    print("\nfragment-list overflow (item 2; k = 8, exact cut-off):")
-    for o in overflow_rows(tx):
+    print("\nfragment-list overflow (k = 8, exact cut-off):")
+    for o in overflow_rows():
         print(f"  {o['scene']:<20} {o['kernel']:<5} rays with > k hits {o['rays_over_k']:>3}, "
               f"reporting overflow {o['rays_reporting_overflow']:>3} / culled beyond k "
               f"{o['rays_reporting_culled']:>3} / either {o['rays_reporting_either']:>3}; rays "
@@ -169,7 +161,7 @@ def main(argv=None):
           "undecidable hits (counted, not checked), hair px / ovf smp of the render (samples "
           "reporting a list overflow or nodes culled beyond k)")
     print("\nnotes (documented status or fallback):")
-    for c in cases:
+    for c in todo:
         if c.note:
             print(f"  {c.name}: {c.note}")
     for r in rows:

@@ -1,15 +1,15 @@
 """Benchmark the stochastic ray tracer: throughput, phases, compile time, tests per pixel.
 
-    python experiments/bench_render.py                 # straight.hair, 256 and 512, rate 4
-    python experiments/bench_render.py --rate 16       # the reference's own rate (slow on a CPU)
-    python experiments/bench_render.py --quick         # a procedural groom at 64x64, seconds
+    python -m hairjax.bench.render                 # straight.hair, 256 and 512, rate 4
+    python -m hairjax.bench.render --rate 16       # the reference's own rate (slow on a CPU)
+    python -m hairjax.bench.render --quick         # a procedural groom at 64x64, seconds
 
 For every (size, BVH variant, cut-off rule): primary rays/s, total rays/s (primary + shadow
 rays over trace + transmittance time), seconds per phase, compile time (first render of that
 shape) and node / primitive tests per pixel, each the median of --repeat renders. Ratios
 (hybrid/AABB, exact/paper) are printed from the same run, as this machine is noisy.
 
-    python experiments/bench_render.py --quick --variants hybrid:matrix hybrid:derived
+    python -m hairjax.bench.render --quick --variants hybrid:matrix hybrid:derived
 
 ``--variants`` (default aabb hybrid): "hybrid" is the config default OBB storage ("derived"),
 "hybrid:matrix" / "hybrid:derived" name it (``render.obb_storage``); ``--cutoffs`` likewise.
@@ -19,13 +19,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import sys
 from pathlib import Path
 
-os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count()}")
-
+from hairjax.bench import host_devices
 from hairjax.config import config_from_dict, data_dir
 from hairjax.errors import HairjaxError
 from hairjax.render.driver import prepare, render
@@ -96,6 +94,7 @@ def main(argv=None):
     args.sizes = args.sizes or ([64] if args.quick else [256, 512])
     args.rate = args.rate or (2 if args.quick else 4)
     args.repeat = args.repeat or (1 if args.quick else 3)
+    host_devices()
     rows = []
     for size in args.sizes:
         for variant in args.variants:

@@ -1,8 +1,8 @@
 """Shadow rays vs the volumetric shadow map (render.shadows): RMS cost and transmittance speedup.
 
-    python experiments/bench_shadows.py [--size 128] [--method cone] [--rate 2]
+    python -m hairjax.bench.shadows [--size 128] [--method cone] [--rate 2]
                                         [--grids 64,128,256] [--ref-rate 16] [--repeat 1]
-    python experiments/bench_shadows.py --quick   # procedural straight, scale 0.05, 48x48,
+    python -m hairjax.bench.shadows --quick   # procedural straight, scale 0.05, 48x48,
                                                   # grids 32,64, reference 8x8
 
 The full run renders ``straight.hair`` (``configs/scenes/straight_real.toml``: its camera, two
@@ -32,13 +32,11 @@ from pathlib import Path
 
 import jax
 
+from hairjax.bench import ROOT
 from hairjax.config import config_from_dict, load_config
 from hairjax.errors import ConfigError
 from hairjax.experiments.runner import rms_percent
 from hairjax.render.driver import prepare, render
-
-ROOT = Path(__file__).resolve().parents[1]
-
 
 
 def base_config(args):

@@ -1,7 +1,7 @@
 """Cone tracer vs the stochastic ray-traced reference: render time, RMS error, equivalent rate.
 
-    python experiments/bench_cone.py [--size 256] [--rates 1-6] [--ref-rate 16] [--json out.json]
-    python experiments/bench_cone.py --quick      # procedural straight, scale 0.05, 64x64,
+    python -m hairjax.bench.cone [--size 256] [--rates 1-6] [--ref-rate 16] [--json out.json]
+    python -m hairjax.bench.cone --quick      # procedural straight, scale 0.05, 64x64,
                                                   # rates 1..3, reference 8x8
 
 The full run renders ``straight.hair`` (``configs/scenes/straight_real.toml``: its camera, lights;
@@ -32,25 +32,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import platform
 import sys
 import time
 from pathlib import Path
 
-# One host device per core, as the CLI does (set before jax starts).
-os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count()}")
-
 import jax
 import numpy as np
 
+from hairjax.bench import ROOT, host_devices
 from hairjax.config import config_from_dict, load_config
 from hairjax.errors import ConfigError
 from hairjax.experiments.runner import error_parts, rms_percent
 from hairjax.render.driver import prepare, render
-
-ROOT = Path(__file__).resolve().parents[1]
-
 
 
 def parse_rates(text):
@@ -151,8 +145,7 @@ def main(argv=None) -> int:
                     help="config override for every run, e.g. render.memory_budget_mb=512")
     ap.add_argument("--progress", action="store_true", help="per-tile progress bars (stderr)")
     ap.add_argument("--bvh", default="aabb", choices=("aabb", "hybrid"),
-                    help="BVH variant (default aabb, the config default; results files made before "
-                    "session 10 without --bvh used hybrid, the default then)")
+                    help="BVH variant (default aabb, the config default)")
     ap.add_argument("--tuned", default="cutoff=exact,fragments=32,at_nodes=16,composite=mask,"
                     "shadow_min_weight=0.01",
                     help="render overrides of the extra analytic runs (beyond the paper)")
@@ -179,6 +172,7 @@ def main(argv=None) -> int:
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    host_devices()
     t0 = time.perf_counter()
     scene = prepare(cfg)
     log(f"# scene: {scene.num_strands} strands, {scene.bvh['leaves']} segments, "

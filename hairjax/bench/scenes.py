@@ -1,6 +1,6 @@
 """Time the procedural grooms and check their counts against Table 1 of the paper.
 
-    python experiments/bench_scenes.py [--scale S] [--repeat N] [--seed K]
+    python -m hairjax.bench.scenes [--scale S] [--repeat N] [--seed K]
 
 Prints one row per scene: strands, segments, the Table-1 segment count (scaled like the strand
 count), the deviation from it, and the median wall time of ``make_scene`` over N runs.

@@ -1,0 +1,45 @@
+"""The benchmarks users run, one module each: ``python -m hairjax.bench.<name> --help``.
+
+    bvh             BVH build time per phase, and its SAH cost, per scene
+    cone            cone tracer vs the stochastic reference: time, RMS, equivalent rate
+    extremes_report every extreme case of the oracle suite, with its largest error
+    first_render    ``hairjax render`` timed in fresh processes, cold and warm XLA cache
+    gpu_check       a short GPU run of the paper's scenes (timings and status per job)
+    peer            hairjax vs Mitsuba 3 on the same hair, camera and lights
+    profile_passes  exclusive XLA op times of each render pass, from profiler events
+    render          render time per pass and BVH variant on straight.hair
+    scenes          procedural groom generation time per scene
+    shadows         deep-opacity shadows vs shadow rays: time and RMS
+
+Each ``main(argv)`` returns an exit status (2 and a one-line message for bad input). Importing
+a module has no side effects: XLA's host device count is asked for in ``main`` (``host_devices``).
+The benchmarks read the checkout's ``configs/`` (``ROOT``), so run them from a source checkout.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+# The checkout: configs/ and experiments/results/ live beside the package.
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _jax_started() -> bool:
+    try:
+        from jax._src import xla_bridge
+    except ImportError:  # pragma: no cover
+        return False
+    started = getattr(xla_bridge, "backends_are_initialized", None)
+    return bool(started and started())
+
+
+def host_devices() -> None:
+    """Ask XLA for one host device per CPU core, as the CLI does (the renderer splits a tile
+    over the devices). A user's own XLA_FLAGS device count, or HAIRJAX_DEVICES, wins; once jax
+    has started its backends the count is fixed and this does nothing."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" in flags or _jax_started():
+        return
+    count = os.environ.get("HAIRJAX_DEVICES") or str(os.cpu_count() or 1)
+    os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={count}".strip()
