@@ -14,7 +14,7 @@ there gets weight 0 whatever else the list holds: the image is unchanged, bit fo
 hair is opaque (tests/test_opaque_cut.py), and a node whose entry equals t_hit is still visited,
 so hits tied with it are kept. For opaque hair this is a closest-hit walk, the ray query a peer
 renderer makes (Mitsuba, Embree): on opaque straight.hair at 256x256 it visits ~56 nodes per
-ray instead of the paper rule's ~203 (``experiments/bench_opaque_cut.py``). Hair with no opaque
+ray instead of the paper rule's ~203 (``docs/notes/opaque-cut.md``). Hair with no opaque
 segment compiles without it.
 
 Nothing is lost silently. ``overflow`` counts hits that found the k-list full (they reached AT,

@@ -11,8 +11,8 @@ The final drain (``drain_all``) takes slot j only into the items that hold a j-t
 when few do. Over every item at once it inserted B slots into each of them, nearly all masked
 off: on opaque straight.hair most rays end with a hit or two buffered, and that drain was 21% of
 the ray trace pass. Gathered, it took 208 -> ~89 ms of the pass's 952 -> 758 ms (summed over
-both devices, medians of 3 profiled renders, `experiments/profile_passes.py`;
-experiments/results/cpu/profile_ray_256.md). The items it skips are the ones the full drain
+both devices, medians of 3 profiled renders, `python -m hairjax.bench.profile_passes`;
+docs/notes/hit-buffer.md). The items it skips are the ones the full drain
 masks, so the results are the same. It also gathers, once, the items holding any buffered hit
 before those per-slot passes (session 11): the rest (rays whose buffers the walk had already
 flushed, missed rays, a tile's padding) had taken slot 0's full-width insert, and the trace
