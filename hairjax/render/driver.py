@@ -118,7 +118,7 @@ def budget_samples(cfg: Config, points_per_fragment: int, devices: int = 1) -> i
 
 
 def tile_pixels(cfg: Config, samples_per_pixel: int, points_per_fragment: int,
-                devices: int = 1, balance: bool = True) -> int:
+                devices: int = 1, balance: bool = True, total: int | None = None) -> int:
     """Pixels per tile: the config's, or from the memory budget (and ``render.tile_samples``,
     when set: whole pixels that fit in it, rounded down); a multiple of TILE_ALIGN.
 
@@ -131,13 +131,13 @@ def tile_pixels(cfg: Config, samples_per_pixel: int, points_per_fragment: int,
     Why the rounding: XLA:CPU compiles a loop's vector body and its scalar remainder
     separately, and they may round differently in the last bit; with every tile a multiple of
     the vector width each pixel takes the same path whatever the tile size, so images are
-    bit-identical across tile sizes.
+    bit-identical across tile sizes. ``total``: the pixels rendered (default the whole image).
     """
     align = TILE_ALIGN * devices
     if cfg.render.tile_pixels:
         return -(-cfg.render.tile_pixels // align) * align
     samples = budget_samples(cfg, points_per_fragment, devices)
-    total = cfg.image.width * cfg.image.height
+    total = cfg.image.width * cfg.image.height if total is None else total
     up = lambda n: -(-n // align) * align
     if cfg.render.tile_samples:  # rounded down: the pixels' samples must fit in the tile
         fit = min(samples, cfg.render.tile_samples) // samples_per_pixel
@@ -322,9 +322,15 @@ class _Clock:
         return out
 
 
-def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=False) -> dict:
+def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=False,
+           pixels=None) -> dict:
     """Render ``cfg``; returns image [H, W, 3] linear, alpha [H, W], per-pixel test counts
-    [H, W, 2] (node box tests, primitive tests of the primary samples), timings and status."""
+    [H, W, 2] (node box tests, primitive tests of the primary samples), timings and status.
+
+    ``pixels`` (int [P], frame pixel ids ``py * width + px``): render only those pixels of the
+    frame; image, alpha and tests are then rows [P, 3], [P], [P, 2] in that order. A pixel's
+    samples depend only on its id and the seed (``camera.sample_rays``), so each row is
+    bit-identical to that pixel of the whole-frame render (``tests/test_windows.py``)."""
     t_start = time.perf_counter()
     t_prepare = 0.0
     if scene is None:
@@ -334,9 +340,14 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
     spp = r.rate * r.rate
     trace, points_per_fragment = _trace_fn(cfg, plain)
     width, height = cfg.image.width, cfg.image.height
-    total = width * height
+    frame_ids = None if pixels is None else np.asarray(pixels, np.int64).reshape(-1)
+    if frame_ids is not None and (frame_ids.size == 0 or frame_ids.min() < 0
+                                  or frame_ids.max() >= width * height):
+        raise ValueError(f"render: pixels must be a non-empty array of ids in [0, "
+                         f"{width * height})")
+    total = width * height if frame_ids is None else frame_ids.size
     devices = jax.devices()
-    per_tile = tile_pixels(cfg, spp, points_per_fragment, len(devices))
+    per_tile = tile_pixels(cfg, spp, points_per_fragment, len(devices), total=total)
     capacity = tile_samples(cfg, per_tile, spp, points_per_fragment, len(devices))
     starts = list(range(0, total, per_tile))
     background = jnp.asarray(cfg.image.background, jnp.float32)
@@ -369,7 +380,8 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
     bar = _progress(len(starts), progress, f"{cfg.name} {r.method} {r.rate}x{r.rate}")
     for start in starts:
         ids, real = tile_order(start, per_tile, total, len(devices))
-        pix, sub = sample_ids(ids, spp, capacity, len(devices))
+        pix, sub = sample_ids(ids if frame_ids is None else frame_ids[ids], spp, capacity,
+                              len(devices))
         px = jnp.asarray(np.where(pix >= 0, pix % width, -1), jnp.int32)
         py = jnp.asarray(np.maximum(pix, 0) // width, jnp.int32)
         args = (scene.tree, scene.prims, scene.camera, px, py, jnp.asarray(sub), jnp.int32(r.rate),
@@ -396,10 +408,11 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
     bar.close()
     seconds = sum(clock.times.values())
     samples = total * spp
+    shape = (height, width) if frame_ids is None else (total,)
     return {
-        "image": image.reshape(height, width, 3),
-        "alpha": alpha.reshape(height, width),
-        "tests": tests.reshape(height, width, 2),
+        "image": image.reshape(*shape, 3),
+        "alpha": alpha.reshape(shape),
+        "tests": tests.reshape(*shape, 2),
         # prepare: the scene set-up and BVH build when no scene was given (else 0); wall: all
         "timings": {**clock.times, "total": seconds, "compile": t_compile, "prepare": t_prepare,
                     "wall": time.perf_counter() - t_start, "cpu": clock.cpu},
