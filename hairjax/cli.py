@@ -271,7 +271,9 @@ def _run_experiment(args: argparse.Namespace) -> int:
         raise ConfigError("experiment: give at least one CONFIG (or --figures-only)")
     out = Path(args.out) if args.out else default_out_dir(args.preset)
     for config in [] if args.figures_only else args.configs:
-        command = f"hairjax experiment {config} --preset {args.preset}"
+        command = f"hairjax experiment {config} --preset {args.preset}" + "".join(
+            f" {flag} {v}" for flag, v in (("--out", args.out), ("--cache", args.cache)) if v
+        ) + (" --rerender" if args.rerender else "")
         res = run_experiment(config, args.preset, out, cache_dir=args.cache,
                              rerender=args.rerender, progress=not args.quiet, command=command)
         c = res["counts"]

@@ -67,10 +67,13 @@ def test_every_table_states_its_preset_and_scaling(ci):
     for t in TABLES:
         res, md = ci["res"][t], ci["md"][t]
         assert res["table"] == t and res["preset"] == "ci"
-        assert res["scaled"]["image"] == [64, 64] and res["scaled"]["frame"] == 512
+        assert res["scaled"]["image"] == [512, 512] and res["scaled"]["frame"] == 512
+        assert res["scaled"]["windows"]["count"] == 16 and res["git"] != "unknown"
         assert res["scaled"]["scales"] == {"straight": 0.02}
         assert res["scenes"][0]["strands"] == 200 and res["scenes"][0]["paper_strands"] == 10_000
-        assert "Preset **`ci`**" in md and "64x64 centred window of a 512x512 frame" in md
+        assert "Preset **`ci`**" in md and ("512x512 frame at full density, measured on 16 "
+                                           "stratified windows of 4x4 (margin 2): 0.10%") in md
+        assert f"renderer git {res['git']}" in md and res["command"] in md
         assert "| straight | straight | 200 (10,000) |" in md
 
 
@@ -79,21 +82,30 @@ def test_table2_and_3_layout_and_values(ci):
     (row,) = r2["rows"]
     ref = row["reference"]
     assert ref["frames"] == 2 and len(ref["seed_rms"]) == 1 and ref["mean_seconds"] > 0
+    assert ref["min_seconds"] <= ref["median_seconds"] <= ref["max_seconds"]
     cones = {c["rate"]: c for c in row["cones"]}
     assert sorted(cones) == [1, 2]
     for c in cones.values():
-        assert c["seconds"] > 0 and 0 < c["rms"] < 100
-        assert c["equivalent"] == (c["rms"] <= ref["bound"])
+        assert c["median_seconds"] > 0 and 0 < c["rms"] < 100
+        assert 0 < c["flip"] < 1 and 0 < c["ssim"] <= 1
+        assert c["equivalent"] == (c["rms"] <= 1.5)  # the paper rule, the configs' choice
     eq = row["equivalent_rate"]
     assert eq == next((r for r in (1, 2) if cones[r]["equivalent"]), None)
+    assert row["rules"]["paper"]["rate"] == eq
+    assert set(row["rules"]) == {"paper", "strict", "equal_error"}
+    assert {p["rate"] for p in r2["points"] if p["method"] == "ray"} == {1, 2}
     head, ours, theirs = _md_rows(ci["md"]["table2"], "Scene")
-    assert head[:6] == ["Scene", "", "1x1 time", "1x1 RMS", "2x2 time", "2x2 RMS"]
-    assert head[6:] == ["Ref. avg time", "Ref. variation", "Seed-to-seed RMS", "Equiv. rate",
-                        "Speedup"]
+    assert head[:6] == ["Scene", "", "1x1 time", "1x1 RMS", "1x1 FLIP", "1x1 SSIM"]
+    assert head[10:] == ["Ref. median time", "Ref. avg time", "Ref. variation", "Equiv. rate",
+                         "Speedup"]
     assert ours[:2] == ["straight", "ours"] and theirs[:2] == ["Straight", "paper"]
-    assert theirs[3] == "6.45%" and theirs[5] == "2.93%" and theirs[6] == "311 s"
-    assert ours[3].endswith(f"{cones[1]['rms']:.2f}%")
-    assert ("* " in ours[3] or "* " in ours[5]) == (eq is not None)
+    assert theirs[3] == "6.45%" and theirs[7] == "2.93%" and theirs[11] == "311 s"
+    assert ours[3].endswith(f"{cones[1]['rms']:.2f}%") and ours[4] == f"{cones[1]['flip']:.4f}"
+    assert ("* " in ours[3] or "* " in ours[7]) == (eq is not None)
+    rules = _md_rows(ci["md"]["table2"], "Scene")  # the first table; the rules' is next
+    assert rules and "(a) paper: RMS against reference frame 0 <= 1.5%" in ci["md"]["table2"]
+    head_r = _md_rows(ci["md"]["table2"].split("(c) equal error")[1], "Scene")[0]
+    assert head_r[:3] == ["Scene", "(a) paper", "(b) strict"]
     head3 = _md_rows(ci["md"]["table3"], "Scene")[0]
     assert head3[2:4] == ["2x2 time", "2x2 RMS"]
     assert ci["res"]["table3"]["spec_sweep"] == [1, 2]
@@ -112,12 +124,17 @@ def test_table4_shares_add_up(ci):
 def test_table5_bvh_memory_transfer_and_speedup(ci):
     (row,) = ci["res"]["table5"]["rows"]
     assert row["hybrid"]["bytes"] > row["aabb"]["bytes"] > 0
+    assert row["hybrid"]["obb_storage"] == "derived"
+    assert row["hybrid_matrix"]["obb_storage"] == "matrix"
+    assert row["hybrid_matrix"]["bytes"] > row["hybrid"]["bytes"]
     assert row["aabb"]["transfer_seconds"] > 0 and row["hybrid"]["obb_leaves"] > 0
     for m in ("ray", "cone"):
         assert row[m]["speedup"] == pytest.approx(row[m]["aabb_seconds"] / row[m]["hybrid_seconds"])
     assert row["ray"]["rate"] == 4 and row["ray"]["frames"] == 2 and row["cone"]["rate"] == 1
     head = _md_rows(ci["md"]["table5"], "Scene")[0]
-    assert head[2:7] == ["AABB size", "AABB transfer", "Hybrid size", "Hybrid transfer", "Memory"]
+    assert head[2:7] == ["AABB size", "AABB host copy", "Hybrid size", "Hybrid host copy",
+                         "Memory"]  # the CPU backend: a host copy, not a transfer
+    assert head[7] == "Hybrid (matrix) size"
 
 
 def test_table6_reduction_matches_the_per_pixel_counts(ci):
@@ -135,15 +152,17 @@ def test_table6_reduction_matches_the_per_pixel_counts(ci):
 
 def test_renders_only_what_each_table_needs(ci):
     counts = {t: ci["res"][t]["counts"] for t in TABLES}
-    # table2: two reference frames and the two cone rates, an AABB BVH only
-    assert counts["table2"] == {"rendered": 4, "cached": 0, "prepared": 1}
+    # table2: two reference frames, the two cone rates, two ray points, an AABB BVH only
+    assert counts["table2"] == {"rendered": 6, "cached": 0, "prepared": 1}
     assert {r["bvh"] for r in ci["res"]["table2"]["renders"]} == {"aabb"}
     # table3 and 4 search the same renders; table6 uses table5's
     for t in ("table3", "table4", "table6"):
         assert counts[t]["rendered"] == 0 and counts[t]["prepared"] == 0
-    # table5: the hybrid ray frames and the hybrid cone; both BVHs built for their sizes
-    assert counts["table5"] == {"rendered": 3, "cached": 3, "prepared": 2}
-    assert ci["calls"] == {"prepare": 3, "render": 7}
+    # table5: the hybrid ray frames and the hybrid cone; the BVHs (the hybrid in both OBB
+    # layouts) built for their sizes
+    assert counts["table5"] == {"rendered": 3, "cached": 3, "prepared": 3}
+    # and --figures: Figure 1's whole 512x512 frame of the scene at its cone rate
+    assert ci["calls"] == {"prepare": 5, "render": 10}
 
 
 def test_rerun_takes_every_render_from_the_cache(ci, monkeypatch, tmp_path, capsys):
@@ -152,15 +171,16 @@ def test_rerun_takes_every_render_from_the_cache(ci, monkeypatch, tmp_path, caps
                      str(tmp_path), "--cache", str(ci["cache"]), "--quiet"])
     assert code == 0 and counter.calls == {"prepare": 0, "render": 0}
     again = json.loads((tmp_path / "table2.json").read_text())
-    assert again["counts"] == {"rendered": 0, "cached": 4, "prepared": 0}
+    assert again["counts"] == {"rendered": 0, "cached": 6, "prepared": 0}
     assert again["rows"][0]["cones"] == ci["res"]["table2"]["rows"][0]["cones"]
-    assert "0 rendered, 4 cached" in capsys.readouterr().out
+    assert again["rows"][0]["rules"] == ci["res"]["table2"]["rows"][0]["rules"]
+    assert "0 rendered, 6 cached" in capsys.readouterr().out
 
 
 def test_figures_are_written(ci):
     names = {p.name for p in (ci["root"] / "figures").iterdir()}
     for stem in ("fig6_rms_vs_rate", "fig7_speedup_vs_spp", "fig8_speedup_at_equivalence",
-                 "error_vs_time", "fig10_tests", "detail_straight"):
+                 "error_vs_time", "fig10_tests", "detail_straight", "fig1_scenes"):
         assert {f"{stem}.png", f"{stem}.pdf"} <= names, stem
     assert "fig9_tests.png" not in names  # no Figure-9 scene in the ci preset
 
@@ -301,7 +321,7 @@ def test_renders_of_a_method_share_the_tile_of_its_highest_rate_where_little_is_
     raw = _toml(CONFIGS / "table2.toml")
     spec = spec_from_dict(raw, "cpu", "table2")
     run = Runner(spec, RenderCache("/nonexistent", read=False))
-    px = spec.width * spec.height
+    px = run.rendered_pixels
     cone = px * max(spec.sweep_rates) ** 2
     sizes = {r: run.config("straight", "aabb", "cone", r).render.tile_samples for r in (1, 3, 4)}
     assert sizes == {1: 0, 3: 0, 4: cone}  # 3x3 would be 44% padding in the 4x4's tile

@@ -69,8 +69,9 @@ def environment() -> dict:
             "python": platform.python_version()}
 
 
-def render_key(cfg, frame: int) -> str:
-    """The cache key of rendering ``cfg`` (a resolved Config) as repeat number ``frame``."""
+def render_key(cfg, frame: int, pixels=None) -> str:
+    """The cache key of rendering ``cfg`` (a resolved Config) as repeat number ``frame``;
+    ``pixels``: a JSON-able description of the pixel subset rendered (the window sample)."""
     d = cfg.to_dict()
     d.pop("name", None)
     d.pop("output", None)
@@ -82,6 +83,8 @@ def render_key(cfg, frame: int) -> str:
     env = environment()
     payload = {"config": d, "frame": frame, "code": code_fingerprint(cfg.render.method),
                "backend": env["backend"], "device": env["device"]}
+    if pixels is not None:  # absent for whole images: their keys stay as they were
+        payload["pixels"] = pixels
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:24]
 
 

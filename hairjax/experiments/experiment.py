@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import subprocess
 import time
 from pathlib import Path
 
@@ -27,6 +28,20 @@ PAPER_TABLES = {
 }
 
 
+def git_commit() -> str:
+    """The renderer's git commit (short), "+dirty" when tracked files differ from it, or
+    "unknown" outside a git checkout."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        run = lambda *a: subprocess.run(["git", "-C", str(root), *a], capture_output=True,
+                                        text=True, timeout=10, check=True).stdout.strip()
+        head = run("rev-parse", "--short=12", "HEAD")
+        dirty = run("status", "--porcelain", "--untracked-files=no")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "")
+
+
 def default_out_dir(preset: str) -> Path:
     return Path("experiments") / "results" / preset
 
@@ -37,6 +52,8 @@ def run_experiment(config, preset: str = "cpu", out=None, *, cache_dir=None, rer
     ``out/TABLE.md``; the paths are under ``"files"``)."""
     t0 = time.perf_counter()
     spec = load_spec(config, preset)
+    command = command or f"hairjax experiment {config} --preset {preset}" + (
+        "" if out is None else f" --out {out}")
     out = Path(out) if out is not None else default_out_dir(preset)
     cache = RenderCache(cache_dir or default_cache_dir(), read=not rerender)
     run = Runner(spec, cache, progress=progress, log=log)
@@ -51,7 +68,8 @@ def run_experiment(config, preset: str = "cpu", out=None, *, cache_dir=None, rer
         "table": spec.table,
         "preset": preset,
         "config": str(config),
-        "command": command or f"hairjax experiment {config} --preset {preset}",
+        "command": command,
+        "git": git_commit(),
         "created": time.strftime("%Y-%m-%d %H:%M"),
         "environment": environment(),
         "code": code_fingerprint("cone"),
@@ -63,6 +81,7 @@ def run_experiment(config, preset: str = "cpu", out=None, *, cache_dir=None, rer
                    "pixel_footprint_vs_paper": 1024 / (spec.frame or spec.height),
                    "reference_rate": spec.reference_rate, "paper_reference_rate": 16,
                    "repeats": spec.repeats, "paper_repeats": 10,
+                   "windows": None if run.windows is None else run.windows.describe(),
                    "scales": {s["scene"]: s["scale"] for s in scenes}},
         "scenes": scenes,
         **table,

@@ -10,8 +10,13 @@ renders point to) and draws what they support, each as PNG and PDF:
   every rate and coverage mode, per scene, with the Pareto front (table2/3);
 - ``fig9_tests`` / ``fig10_tests``: per-pixel primitive (ray/cone-cylinder) tests per sample,
   AABB vs hybrid, rays vs cones, in the paper's colour bins (table6, or table5);
-- ``detail_SCENE``: the cone images at each rate, the reference, and |cone - reference| x 5
-  (linear, clipped), as Figures 2-5 (table2/3).
+- ``detail_SCENE``: the cone images at each rate, the reference, |cone - reference| x 5
+  (linear, clipped) and the FLIP error map, a ``DETAIL_CROP``-pixel crop with its pixels
+  repeated (no smoothing), as Figures 2-5 (table2/3);
+- ``fig1_scenes``: a whole ``FIG1_SIZE``-square frame of each scene by the cone at its
+  equivalent rate (rendered when the figures are drawn; the render cache serves a re-run).
+
+Speedups (Figures 7, 8) are against the stochastic reference's median time.
 """
 
 from __future__ import annotations
@@ -96,7 +101,7 @@ def fig_rms_speedup(results, figures_dir, written) -> None:
         ("fig6_rms_vs_rate", "RMS error (%)", lambda c, ref: c["rms"],
          lambda row, r: paper.CONE[row][r][1], "rate"),
         ("fig7_speedup_vs_spp", "speedup over the reference",
-         lambda c, ref: ref["mean_seconds"] / max(c["seconds"], 1e-12),
+         lambda c, ref: ref["median_seconds"] / max(c["median_seconds"], 1e-12),
          lambda row, r: paper.speedup(row, r), "spp"),
     ):
         fig, (ax, axp) = plt.subplots(1, 2, figsize=(11, 4), layout="constrained")
@@ -130,7 +135,8 @@ def fig_speedup_at_equivalence(results, figures_dir, written) -> None:
     for s in scenes:
         eq = rows[s]["equivalent_rate"]
         c = rows[s]["cones"].get((eq, cov)) if eq else None
-        ours.append(rows[s]["reference"]["mean_seconds"] / c["seconds"] if c else np.nan)
+        ours.append(rows[s]["reference"]["median_seconds"] / c["median_seconds"] if c else
+                    np.nan)
     theirs = [paper.speedup_at_equivalence(_label(s)) if _label(s) in paper.CONE else np.nan
               for s in scenes]
     fig, ax = plt.subplots(figsize=(7, 3.5))
@@ -144,6 +150,11 @@ def fig_speedup_at_equivalence(results, figures_dir, written) -> None:
                     fontsize=7)
     ax.set_xticks(x, [_label(s) for s in scenes], rotation=20)
     ax.set_ylabel("speedup at the equivalent rate")
+    res = next(results[t] for t in ("table2", "table3") if t in results)
+    rr = res["spec"]["reference_rate"]
+    ax.set_title(f"against the stochastic {rr}x{rr} reference's median time "
+                 f"({res['spec']['repeats']} frames); equivalence: {res['equivalence_rule']}",
+                 fontsize=7)
     ax.legend()
     ax.grid(axis="y", alpha=0.3)
     _save(fig, figures_dir, "fig8_speedup_at_equivalence", written)
@@ -160,7 +171,6 @@ def _pareto(points):
 
 def fig_error_vs_time(results, figures_dir, written) -> None:
     pts = [p for t in ("table2", "table3") for p in results.get(t, {}).get("points", [])]
-    rows = _sweep_rows(results)
     if not pts:
         return
     plt = _plt()
@@ -178,18 +188,18 @@ def fig_error_vs_time(results, figures_dir, written) -> None:
         for (method, cov), g in sorted(groups.items(), key=lambda kv: str(kv[0])):
             g = sorted(g, key=lambda p: p["seconds"])
             lab = "stochastic rays" if method == "ray" else f"cone ({cov})"
-            ax.plot([p["seconds"] for p in g], [p["rms"] for p in g],
+            ax.plot([p["seconds"] for p in g], [_vs_mean(p) for p in g],
                     "o-" if method == "cone" else "s:", label=lab)
             for p in g:
-                ax.annotate(f"{p['rate']}", (p["seconds"], p["rms"]), fontsize=6,
+                ax.annotate(f"{p['rate']}", (p["seconds"], _vs_mean(p)), fontsize=6,
                             xytext=(2, 2), textcoords="offset points")
-        front = _pareto([(p["seconds"], p["rms"]) for p in mine])
+        front = _pareto([(p["seconds"], _vs_mean(p)) for p in mine])
         if front:
             ax.step([t for t, _ in front], [e for _, e in front], where="post", color="k",
                     alpha=0.35, lw=3, label="Pareto front")
-        bound = rows.get(scene, {}).get("reference", {}).get("bound")
-        if bound:
-            ax.axhline(bound, color="gray", ls="--", lw=1, label="equivalence bound")
+        spec = next(results[t]["spec"] for t in ("table2", "table3") if t in results)
+        ax.axhline(spec["equivalence_threshold"], color="gray", ls="--", lw=1,
+                   label="(a) paper bound (vs frame 0)")
         ax.set_xscale("log")
         ax.set_yscale("log")
         from matplotlib.ticker import FuncFormatter
@@ -199,13 +209,18 @@ def fig_error_vs_time(results, figures_dir, written) -> None:
             axis.set_minor_formatter(FuncFormatter(
                 lambda v, _: f"{v:g}" if f"{v:.0e}"[0] in "25" else ""))
         ax.set_xlabel("render time (s)")
-        ax.set_ylabel("RMS vs reference (%)")
+        ax.set_ylabel("RMS vs the reference frames' mean (%)")
         ax.set_title(scene)
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=6)
     for ax in list(axes.flat)[n:]:
         ax.axis("off")
     _save(fig, figures_dir, "error_vs_time", written)
+
+
+def _vs_mean(p) -> float:
+    """A point's RMS against the mean of the reference frames (cones carry it apart)."""
+    return p.get("vs_mean", p)["rms"]
 
 
 def _renders(results) -> dict:
@@ -281,14 +296,36 @@ def _keys_of(recs, scene, method, rate) -> dict:
     return out
 
 
+# The paper's detail crops (Figures 2-5), in pixels of its 1024x1024 frame; a sheet shows that
+# many pixels of our image (the window mosaic's first windows on a window sample), each pixel
+# upscaled to DETAIL_PIXEL x DETAIL_PIXEL screen pixels by repetition (no smoothing).
+DETAIL_CROP = 128
+DETAIL_PIXEL = 4
+FIG1_SIZE = 512
+
+
+def _detail(img: np.ndarray) -> np.ndarray:
+    crop = img[:DETAIL_CROP, :DETAIL_CROP]
+    k = max(1, DETAIL_PIXEL * DETAIL_CROP // max(crop.shape[:2]))
+    return np.repeat(np.repeat(crop, k, axis=0), k, axis=1)
+
+
 def fig_details(results, figures_dir, written) -> None:
+    """Per scene: each rate's detail, its x5 absolute difference from reference frame 0 and
+    its FLIP error map (per window on a window sample), beside the reference's detail."""
     rows = _sweep_rows(results)
     if not rows:
         return
+    from hairjax.experiments.metrics import flip_map
+    from hairjax.experiments.windows import sample_windows
     from hairjax.render.output import srgb_encode
 
     plt = _plt()
     cov = _primary(results)
+    res = next(results[t] for t in ("table2", "table3") if t in results)
+    w = (res["scaled"].get("windows") or {})
+    wins = None if not w else sample_windows(*w["frame"], w["count"], w["size"], w["margin"],
+                                             res["spec"]["seed"])
     for scene, row in rows.items():
         ref_rec = _renders(results).get(row["reference"]["keys"][0])
         ref = _read(ref_rec) if ref_rec else None
@@ -303,36 +340,66 @@ def fig_details(results, figures_dir, written) -> None:
                 imgs.append((r, px["image"]))
         if not imgs:
             continue
-        sl = _crop(ref["image"].shape[:2])
         n = len(imgs) + 1
-        fig, axes = plt.subplots(2, n, figsize=(2.2 * n, 4.6), squeeze=False)
+        fig, axes = plt.subplots(3, n, figsize=(2.2 * n, 6.9), squeeze=False)
         for i, (r, im) in enumerate(imgs):
-            axes[0, i].imshow(srgb_encode(im[sl]), interpolation="nearest")
+            axes[0, i].imshow(_detail(srgb_encode(im)), interpolation="nearest")
             axes[0, i].set_title(f"{r}x{r} detail", fontsize=8)
             diff = np.clip(5 * np.abs(np.clip(im, 0, 1) - np.clip(ref["image"], 0, 1)), 0, 1)
-            axes[1, i].imshow(diff[sl], interpolation="nearest")
+            axes[1, i].imshow(_detail(diff), interpolation="nearest")
             axes[1, i].set_title(f"difference {r}x{r} (x5)", fontsize=8)
-        rr = results.get("table2", results.get("table3"))["spec"]["reference_rate"]
-        axes[0, -1].imshow(srgb_encode(ref["image"][sl]), interpolation="nearest")
-        axes[0, -1].set_title(f"reference {rr}x{rr}", fontsize=8)
+            fm = flip_map(ref["image"], im, wins)
+            axes[2, i].imshow(_detail(fm), cmap="magma", vmin=0, vmax=1,
+                              interpolation="nearest")
+            axes[2, i].set_title(f"FLIP {r}x{r} (mean {fm.mean():.3f})", fontsize=8)
+        rr = res["spec"]["reference_rate"]
+        axes[0, -1].imshow(_detail(srgb_encode(ref["image"])), interpolation="nearest")
+        axes[0, -1].set_title(f"reference {rr}x{rr} (frame 0)", fontsize=8)
         for ax in axes.flat:
             ax.axis("off")
-        fig.suptitle(f"{_label(scene)}: cone tracing against the stochastic reference", fontsize=9)
+        where = "the first windows of the window sample" if wins else "the image's corner"
+        fig.suptitle(f"{_label(scene)}: cone tracing against the stochastic reference "
+                     f"({DETAIL_CROP}-pixel crop of {where}, pixels repeated)", fontsize=9)
         _save(fig, figures_dir, f"detail_{scene}", written)
 
 
-def _crop(shape):
-    """The whole image up to 256 pixels; a centred quarter of a larger one (the paper's
-    details are crops of 1024x1024 images)."""
-    h, w = shape
-    if max(h, w) <= 256:
-        return np.s_[:, :]
-    ch, cw = h // 4, w // 4
-    return np.s_[h // 2 - ch // 2: h // 2 + ch // 2, w // 2 - cw // 2: w // 2 + cw // 2]
+def fig1_scenes(results, figures_dir, written, size: int = FIG1_SIZE) -> None:
+    """Figure 1: a whole frame (``size`` x ``size``) of each scene by the cone tracer at its
+    equivalent rate (the highest rate rendered when none is), rendered here (the results'
+    cache serves a re-run) at the results' scene scales."""
+    res = next((results[t] for t in ("table2", "table3") if t in results), None)
+    if res is None:
+        return
+    from hairjax.experiments.cache import RenderCache
+    from hairjax.experiments.runner import Runner
+    from hairjax.experiments.spec import spec_from_dict
+    from hairjax.render.output import srgb_encode
+
+    rows = _sweep_rows(results)
+    d = {**res["spec"], "windows": 0, "width": size, "height": size, "frame": 0}
+    spec = spec_from_dict(d, source=f"{res['config']} (Figure 1)")
+    run = Runner(spec, RenderCache(res["cache_dir"]))
+    panels = []
+    for scene in spec.scenes:
+        eq = rows.get(scene, {}).get("equivalent_rate")
+        rate = eq or max(spec.rates)
+        r = run.render(scene, spec.bvh[0], "cone", rate)
+        panels.append((scene, rate, eq is not None, srgb_encode(r.image)))
+        run.release(scene)
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 3.6), squeeze=False)
+    for ax, (scene, rate, eq, img) in zip(axes.flat, panels):
+        ax.imshow(img, interpolation="nearest")
+        ax.set_title(f"{_label(scene)}: cone {rate}x{rate}"
+                     + ("" if eq else " (none equivalent: highest rate)"), fontsize=8)
+        ax.axis("off")
+    fig.suptitle(f"cone tracing at the equivalent rate ({res['equivalence_rule']}), "
+                 f"{size}x{size}", fontsize=9)
+    _save(fig, figures_dir, "fig1_scenes", written)
 
 
 FIGURES = (fig_rms_speedup, fig_speedup_at_equivalence, fig_error_vs_time, fig_tests,
-           fig_details)
+           fig_details, fig1_scenes)
 
 
 def make_figures(results_dir, figures_dir=None) -> list[Path]:

@@ -8,6 +8,7 @@ quantity, so a small table never passes for the paper's.
 from __future__ import annotations
 
 from hairjax.experiments import paper_numbers as paper
+from hairjax.experiments.equivalence import RULES, describe_speedup
 from hairjax.experiments.spec import PAPER_ROWS
 from hairjax.experiments.tables import PHASES
 
@@ -51,11 +52,18 @@ def header(res: dict) -> str:
     frame = spec["frame"] or h
     img = f"{w}x{h}" if frame == h else (
         f"{w}x{h} centred window of a {round(frame * w / h)}x{frame} frame")
+    wins = (res["scenes"][0].get("window") or {}).get("windows") if res["scenes"] else None
+    if wins:
+        img = (f"{w}x{h} frame at full density, measured on {wins['count']} stratified windows "
+               f"of {wins['size']}x{wins['size']} (margin {wins['margin']}): "
+               f"{wins['fraction']:.2%} of the frame counted, {wins['rendered_fraction']:.2%} "
+               "rendered")
     foot = 1024 / frame
     intro = (f"Preset **`{res['preset']}`** (`{res['command']}`), {res['created']}; "
              f"{env['backend']} backend ({env['device']}, {env['cpus']} CPUs), jax {env['jax']}; "
-             f"renderer {res['code']} (rays {res.get('code_ray', res['code'])}). Times exclude "
-             "jit compilation. Paper: "
+             f"renderer git {res.get('git', 'unknown')}, source hash {res['code']} (rays "
+             f"{res.get('code_ray', res['code'])}). Times exclude jit compilation; cone times "
+             f"are medians of {spec['timing_repeats']} timing run(s), min-max beside them. Paper: "
              f"{paper.SETTINGS['gpu']}, 1024x1024.")
     ref = (f"stochastic {spec['reference_rate']}x{spec['reference_rate']}, "
            f"{spec['repeats']} frame(s)")
@@ -67,7 +75,9 @@ def header(res: dict) -> str:
                  ["cone rates", ", ".join(f"{r}x{r}" for r in spec["rates"]), "1x1 .. 6x6"],
                  ["BVH", " / ".join(spec["bvh"]), "—"],
                  ["coverage", " / ".join(spec["coverage"]), "5 rays"],
-                 ["equivalence", res["equivalence_rule"], "judged by eye (asterisks)"],
+                 ["equivalence (Equiv., Speedup)", res["equivalence_rule"],
+                  "judged by eye (asterisks)"],
+                 ["errors", "RMS (%), FLIP (mean), SSIM over the counted pixels", "RMS"],
              ]), "", _table(["scene", "source", "strands (paper)", "segments (paper)", "scale"], [
                  [sc["scene"], sc["source"] + (f" — {sc['note']}" if sc.get("note") else ""),
                   _pair(sc.get("strands"), sc["paper_strands"]),
@@ -85,13 +95,34 @@ def _row_name(row) -> str:
     return PAPER_ROWS.get(row["scene"], row["scene"])
 
 
+def _rate(r) -> str:
+    return "none" if r is None else f"{r}x{r}"
+
+
+def _spread(c) -> str:
+    return f"{_s(c['median_seconds'])} ({c['min_seconds']:.3g}-{c['max_seconds']:.3g})"
+
+
+def _margin(rule: dict) -> str:
+    if rule.get("rate") is not None:
+        return _rate(rule["rate"])
+    if rule.get("margin") is None:
+        return "none" + (f" ({rule['note']})" if rule.get("note") else "")
+    return f"none (best {_rate(rule['closest_rate'])}: {rule['margin']:.2f}x the bound)"
+
+
+def _equal_error(row, rate) -> dict:
+    ee = row["rules"]["equal_error"]
+    return ee.get(str(rate)) or ee.get(rate) or {}
+
+
 def cone_sweep(res: dict) -> str:
     spec = res["spec"]
     cols = spec["rates"]
     head = ["Scene", ""]
     for r in cols:
-        head += [f"{r}x{r} time", f"{r}x{r} RMS"]
-    head += ["Ref. avg time", "Ref. variation", "Seed-to-seed RMS", "Equiv. rate", "Speedup"]
+        head += [f"{r}x{r} time", f"{r}x{r} RMS", f"{r}x{r} FLIP", f"{r}x{r} SSIM"]
+    head += ["Ref. median time", "Ref. avg time", "Ref. variation", "Equiv. rate", "Speedup"]
     body = []
     for row in res["rows"]:
         cones = {c["rate"]: c for c in row["cones"] if c["coverage"] == spec["coverage"][0]}
@@ -99,12 +130,11 @@ def cone_sweep(res: dict) -> str:
         for r in cols:
             c = cones[r]
             star = "* " if row["equivalent_rate"] == r else ""
-            ours += [_s(c["seconds"]), star + _pct(c["rms"])]
+            ours += [_spread(c), star + _pct(c["rms"]), f"{c['flip']:.4f}", f"{c['ssim']:.4f}"]
         ref = row["reference"]
         eq = row["equivalent_rate"]
-        ours += [_s(ref["mean_seconds"]), _s(ref["variation_seconds"]),
-                 _pct(ref["seed_rms_mean"]), f"{eq}x{eq}" if eq else "none",
-                 f"{row['speedup_at_equivalence']:.2f}" if eq else "—"]
+        ours += [_spread(ref), _s(ref["mean_seconds"]), _s(ref["variation_seconds"]),
+                 _rate(eq), f"{row['speedup_at_equivalence']:.2f}" if eq else "—"]
         body.append(ours)
         name = _row_name(row)
         if name in paper.CONE:
@@ -112,24 +142,46 @@ def cone_sweep(res: dict) -> str:
             theirs = [name, "paper"]
             for r in cols:
                 t, e = paper.CONE[name][r]
-                theirs += [_s(t), ("* " if pe == r else "") + _pct(e)]
-            theirs += [_s(paper.REFERENCE[name][0]), _s(paper.REFERENCE[name][1]), "—",
+                theirs += [_s(t), ("* " if pe == r else "") + _pct(e), "—", "—"]
+            theirs += ["—", _s(paper.REFERENCE[name][0]), _s(paper.REFERENCE[name][1]),
                        f"{pe}x{pe}", f"{paper.speedup_at_equivalence(name):.2f}"]
             body.append(theirs)
     out = [_table(head, body), "",
-           "`*`: the lowest rate equivalent to the reference (searched over "
-           + ", ".join(f"{r}x{r}" for r in res["spec_sweep"]) + "). Speedup: reference average "
-           "time over the cone time at the equivalent rate. Variation: standard deviation of the "
-           "reference frames' times."]
+           f"`*`: the lowest rate equivalent to the reference by {res['equivalence_rule']} "
+           "(searched over " + ", ".join(f"{r}x{r}" for r in res["spec_sweep"]) + "). Errors "
+           "against reference frame 0. Speedup: the reference's median time over the cone's "
+           "median time at that rate. Variation: standard deviation of the reference frames' "
+           "times; times are median (min-max)."]
+    out += ["", ("Equivalence by each rule (the lowest passing rate of the rates rendered; "
+            "\"none\" gives the closest rate and its error over the rule's bound):"), "",
+            "- " + RULES["paper"].replace("1.5%", f"{spec['equivalence_threshold']:g}%"),
+            "- " + RULES["strict"],
+            "- " + RULES["equal_error"] + "; \"beyond range\": the cone's error lies outside "
+            "the ray points' errors, and only the bound the slowest (or fastest) ray point "
+            "gives is stated.", ""]
+    head2 = ["Scene", "(a) paper", "(b) strict", "Ref. frames vs frame 0: RMS / FLIP"] + [
+        f"(c) {r}x{r}: FLIP / RMS" for r in cols]
+    body2 = []
+    for row in res["rows"]:
+        ru, ref = row["rules"], row["reference"]
+        fr = ("—" if ref["seed_rms_mean"] is None else
+              f"{ref['seed_rms_mean']:.3f}% / {ref['seed_flip_mean']:.4f}")
+        cells = [row["scene"], _margin(ru["paper"]), _margin(ru["strict"]), fr]
+        for r in cols:
+            e = _equal_error(row, r)
+            cells.append(f"{describe_speedup(e.get('flip', {}))} / "
+                         f"{describe_speedup(e.get('rms', {}))}")
+        body2.append(cells)
+    out.append(_table(head2, body2))
     extra = [p for p in res["points"] if p["method"] == "ray" or (
         p["coverage"] not in (None, spec["coverage"][0]))]
     if extra:
-        out += ["", ("Error against run time (the other coverage modes and stochastic rates; "
-                     "the Pareto plot is `error_vs_time`):"), "",
-                _table(["Scene", "method", "rate", "coverage", "time", "RMS"], [
-                    [p["scene"], p["method"] + (" (reference frame)" if p.get("reference_frame")
-                                                else ""), f"{p['rate']}x{p['rate']}",
-                     p["coverage"] or "—", _s(p["seconds"]), _pct(p["rms"])]
+        vs = lambda p: p.get("vs_mean", p)
+        out += ["", ("Error against run time, against the mean of the reference frames (the "
+                "stochastic rates and the other coverage modes; the plot is `error_vs_time`):"),
+                "", _table(["Scene", "method", "rate", "coverage", "time", "RMS", "FLIP"], [
+                    [p["scene"], p["method"], f"{p['rate']}x{p['rate']}", p["coverage"] or "—",
+                     _s(p["seconds"]), _pct(vs(p)["rms"]), f"{vs(p)['flip']:.4f}"]
                     for p in extra])]
     return "\n".join(out)
 
@@ -159,16 +211,20 @@ def _mib(n) -> str:
 
 def bvh_table(res: dict) -> str:
     methods = res["spec"]["methods"]
-    head = ["Scene", "", "AABB size", "AABB transfer", "Hybrid size", "Hybrid transfer",
-            "Memory"] + [f"Speedup ({m})" for m in methods] + [
-            f"Trace speedup ({m})" for m in methods]
+    host = res["environment"]["backend"] == "cpu"
+    move = "host copy" if host else "transfer"
+    head = ["Scene", "", "AABB size", f"AABB {move}", "Hybrid size", f"Hybrid {move}",
+            "Memory", "Hybrid (matrix) size", f"Hybrid (matrix) {move}", "Memory (matrix)"] + [
+            f"Speedup ({m})" for m in methods] + [f"Trace speedup ({m})" for m in methods]
     body = []
     for row in res["rows"]:
         a, h = row["aabb"], row["hybrid"]
-        ms = {v: f"{row[v]['transfer_seconds'] * 1e3:.3g} ms" for v in ("aabb", "hybrid")}
-        body.append([row["scene"], "ours", _mib(a["bytes"]), ms["aabb"], _mib(h["bytes"]),
-                     ms["hybrid"],
+        hm = row.get("hybrid_matrix")
+        ms = lambda v: f"{v['transfer_seconds'] * 1e3:.3g} ms"
+        body.append([row["scene"], "ours", _mib(a["bytes"]), ms(a), _mib(h["bytes"]), ms(h),
                      f"{row['memory_overhead_percent']:+.1f}%"]
+                    + ([_mib(hm["bytes"]), ms(hm), f"{hm['memory_overhead_percent']:+.1f}%"]
+                       if hm else ["—"] * 3)
                     + [f"{row[m]['speedup']:.2f} ({row[m]['rate']}x{row[m]['rate']})"
                        for m in methods] + [f"{row[m]['trace_speedup']:.2f}" for m in methods])
         name = _row_name(row)
@@ -176,14 +232,18 @@ def bvh_table(res: dict) -> str:
             b = paper.BVH[name]
             sp = {"ray": f"{b[4]:.2f}", "cone": f"{b[5]:.2f}"}
             body.append([name, "paper", f"{b[0]} MB", f"{b[1]:.2f} s", f"{b[2]} MB",
-                         f"{b[3]:.2f} s", f"{100 * (b[2] / b[0] - 1):+.1f}%"]
+                         f"{b[3]:.2f} s", f"{100 * (b[2] / b[0] - 1):+.1f}%", "—", "—", "—"]
                         + [sp[m] for m in methods] + ["—" for _ in methods])
+    where = ("on this CPU backend a host-memory copy, not a bus transfer (none at all where "
+             "XLA aliases the buffer)" if host else "host to device")
     return _table(head, body) + (
         "\n\nSpeedup: AABB time over hybrid time (below 1: the hybrid is slower), whole render; "
-        "trace speedup: the tracing phase alone. Transfer: median of "
-        f"{res['spec']['transfer_repeats']} `jax.device_put` copies of the threaded BVH arrays "
-        "from numpy to the default device (on the CPU backend this is a host-memory copy, or "
-        "none where XLA aliases the buffer).")
+        "trace speedup: the tracing phase alone; times are medians over the frames. "
+        f"{move.capitalize()}: median of {res['spec']['transfer_repeats']} `jax.device_put` "
+        f"copies of the threaded BVH arrays from numpy to the default device ({where}). Hybrid: "
+        "OBB frames derived from the segments at traversal (`obb_storage = \"derived\"`, the "
+        "renders' layout); hybrid (matrix): OBB frames stored as matrices "
+        "(`obb_storage = \"matrix\"`).")
 
 
 def tests_table(res: dict) -> str:

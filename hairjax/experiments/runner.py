@@ -5,6 +5,10 @@ every render cached (``cache``) and recorded.
 builds (``driver.prepare``) a scene's BVH variant only when a render of it is missing, so an
 AABB-only table never builds a hybrid BVH and a fully cached re-run builds nothing. Calls go
 through the ``driver`` module (``driver.prepare``, ``driver.render``) so tests can count them.
+
+With ``spec.windows`` every render covers the same stratified window sample of the whole frame
+(``Runner.windows``): ``driver.render`` gets its pixel ids, and a render's image, alpha and
+tests are the windows' mosaic (``Windows.mosaic``), which is what the cache stores.
 """
 
 from __future__ import annotations
@@ -21,17 +25,12 @@ import numpy as np
 from hairjax.config import config_from_dict, load_hair
 from hairjax.errors import ConfigError
 from hairjax.experiments.cache import RenderCache, environment, render_key
+from hairjax.experiments.metrics import rms_percent
 from hairjax.experiments.spec import PAPER_ROWS, SCENE_DIR, Spec
+from hairjax.experiments.windows import Windows, sample_windows
 from hairjax.render import driver
 
 __all__ = ["Render", "Runner", "error_parts", "rms_percent"]
-
-
-def rms_percent(a, b) -> float:
-    """RMS difference in percent of [0, 1]: over pixels and channels, both clipped to [0, 1]."""
-    a = np.clip(np.asarray(a, np.float64), 0.0, 1.0)
-    b = np.clip(np.asarray(b, np.float64), 0.0, 1.0)
-    return float(np.sqrt(np.mean((a - b) ** 2)) * 100.0)
 
 
 def error_parts(a, b, sigma: float = 4.0) -> dict:
@@ -110,6 +109,13 @@ class Runner:
         self._top_tiles: dict[tuple[str, str], int] = {}  # tile_samples' top-rate tile
         self.counts = {"rendered": 0, "cached": 0, "prepared": 0}
         self.render_seconds = 0.0  # wall time of the renders made (compile included)
+        self.windows: Windows | None = None if not spec.windows else sample_windows(
+            spec.width, spec.height, spec.windows, spec.window, spec.window_margin, spec.seed)
+
+    @property
+    def rendered_pixels(self) -> int:
+        s = self.spec
+        return s.width * s.height if self.windows is None else len(self.windows.pixel_ids())
 
     def scenes(self):
         """The spec's scenes, with a progress bar when asked for."""
@@ -154,6 +160,8 @@ class Runner:
                                                   "rate": 1}}, s.overrides, str(path),
                                path.parent)
         raw["camera"], window = self._window(cfg)
+        if self.windows is not None:
+            window["windows"] = self.windows.describe()
         raw["scene"] = {k: v for k, v in cfg.to_dict()["scene"].items() if v is not None}
         info = {"scene": scene, "source": source, "paper_row": PAPER_ROWS.get(scene),
                 "file": cfg.scene.file and str(cfg.scene.path()),
@@ -204,14 +212,14 @@ class Runner:
                       (*s.ray_rates, s.reference_rate))
             probe = self.config(scene, s.bvh[0], method, top, tile_samples=0)
             ppf = probe.render.shading_points if method == "cone" else 1
-            self._top_tiles[(scene, method)] = min(s.width * s.height * top * top,
+            self._top_tiles[(scene, method)] = min(self.rendered_pixels * top * top,
                                                    driver.budget_samples(probe, ppf))
         cap = self._top_tiles[(scene, method)]
-        own = min(s.width * s.height * rate * rate, cap)
+        own = min(self.rendered_pixels * rate * rate, cap)
         return cap if s.share_tiles or own >= (1.0 - PAD_LIMIT) * cap else 0
 
     def config(self, scene: str, bvh: str, method: str, rate: int, coverage=None, seed=0,
-               tile_samples=None):
+               tile_samples=None, obb_storage=None):
         raw, _ = self._base(scene)
         if tile_samples is None:
             tile_samples = self.tile_samples(scene, method, rate)
@@ -219,17 +227,23 @@ class Runner:
                   "seed": seed, "tile_samples": tile_samples}
         if coverage is not None:
             render["coverage"] = coverage
+        if obb_storage is not None:
+            render["obb_storage"] = obb_storage
         return config_from_dict({**raw, "render": render}, self.spec.overrides,
                                 f"experiment scene {scene}")
 
     # -- renders ---------------------------------------------------------------------------
 
-    def prepared(self, scene: str, bvh: str):
-        if (scene, bvh) not in self._prepared:
+    def prepared(self, scene: str, bvh: str, obb_storage=None):
+        """The scene prepared for ``bvh`` (``obb_storage``: the hybrid's OBB layout, default
+        the render config's)."""
+        key = (scene, bvh) if obb_storage is None else (scene, bvh, obb_storage)
+        if key not in self._prepared:
             self.log(f"{scene}: building the {bvh} BVH")
-            self._prepared[(scene, bvh)] = driver.prepare(self.config(scene, bvh, "ray", 1))
+            self._prepared[key] = driver.prepare(self.config(scene, bvh, "ray", 1,
+                                                             obb_storage=obb_storage))
             self.counts["prepared"] += 1
-        return self._prepared[(scene, bvh)]
+        return self._prepared[key]
 
     def render(self, scene, bvh, method, rate, coverage=None, frame=0) -> Render:
         """Repeat ``frame`` of a render: rays use seed ``spec.seed + frame``; cones are not
@@ -237,7 +251,9 @@ class Runner:
         seed = self.spec.seed + frame if method == "ray" else self.spec.seed
         coverage = coverage or (self.spec.coverage[0] if method == "cone" else None)
         cfg = self.config(scene, bvh, method, rate, coverage, seed)
-        key = render_key(cfg, frame)
+        wins = self.windows
+        key = render_key(cfg, frame, None if wins is None else {
+            **wins.describe(), "origins": wins.origins.tolist()})
         if key in self._renders and self._renders[key].image is not None:
             return self._renders[key]
         hit = self.cache.get(key)
@@ -250,7 +266,12 @@ class Runner:
         else:
             self.log(f"{what}: rendering")
             t0 = time.perf_counter()
-            result = driver.render(cfg, self.prepared(scene, bvh), progress=self.progress)
+            if wins is None:
+                result = driver.render(cfg, self.prepared(scene, bvh), progress=self.progress)
+            else:
+                result = driver.render(cfg, self.prepared(scene, bvh), progress=self.progress,
+                                       pixels=wins.pixel_ids())
+                result.update({k: wins.mosaic(result[k]) for k in ("image", "alpha", "tests")})
             self.render_seconds += time.perf_counter() - t0
             self.counts["rendered"] += 1
             meta = {k: v for k, v in result.items() if k not in ("image", "alpha", "tests")}

@@ -10,6 +10,11 @@ Window: ``frame`` is the height in pixels of the full frame (the paper's 1024) a
 ``width`` x ``height`` the centred window of it that is rendered, so a small render keeps the
 paper's pixel footprint (a hair about a pixel wide) rather than shrinking the hair below a
 pixel, which would change what the cone's coverage estimate sees.
+
+Windows: with ``windows = W`` the image is the whole ``width`` x ``height`` frame at full
+density, rendered only on a seeded stratified sample of W windows of ``window`` x ``window``
+pixels, each with ``window_margin`` rendered but uncounted pixels around it
+(``hairjax.experiments.windows``); the metrics count the windows' interiors.
 """
 
 from __future__ import annotations
@@ -95,6 +100,12 @@ class Spec:
     height: int = _f(1024, _int(1, 16384), "rendered pixels down")
     frame: int = _f(0, _int(0, 16384), "height of the full frame whose centred window is "
                     "rendered (pixel footprint as at this size); 0: the image is the whole frame")
+    windows: int = _f(0, _int(0, 1 << 16), "render only this many stratified windows of the "
+                      "whole width x height frame (one per cell of a grid, jittered from "
+                      "`seed`); 0: every pixel")
+    window: int = _f(4, _int(1, 4096), "pixels across a window's counted interior")
+    window_margin: int = _f(2, _int(0, 4096), "pixels rendered around each window but not "
+                            "counted (FLIP and SSIM filter across the interior's edge)")
     rates: tuple[int, ...] = _f((1, 2, 3, 4), _list_of(_int(1, 8), "integers in 1..8"),
                                 "cone rates N (NxN): table2/3 columns, table4 search, table5/6 "
                                 "the compared rate")
@@ -121,10 +132,13 @@ class Spec:
     timing_repeats: int = _f(1, _int(1, 1000), "renders averaged per cone time")
     transfer_repeats: int = _f(7, _int(1, 1000), "table5: host-to-device copies timed (median)")
     seed: int = _f(0, _int(0, 2**31 - 1), "first stochastic seed")
-    equivalence: str = _f("seed", _member(("seed", "threshold")),
-                          "seed: cone RMS <= the reference's mean seed-to-seed RMS (needs repeats "
-                          ">= 2, else the threshold); threshold: cone RMS <= equivalence_threshold")
-    equivalence_threshold: float = _f(1.5, _num(0.0, lo_open=True), "percent RMS")
+    equivalence: str = _f("paper", _member(("paper", "strict")),
+                          "the rule behind the Equiv. and Speedup columns (all three rules are "
+                          "reported): paper: RMS against reference frame 0 <= "
+                          "equivalence_threshold; strict: FLIP and RMS no farther from frame 0 "
+                          "than the other reference frames")
+    equivalence_threshold: float = _f(1.5, _num(0.0, lo_open=True), "percent RMS of the paper "
+                                      "rule")
     share_tiles: bool = _f(False, _bool, "pad every render of a method to the tile of its "
                            "highest rate, so that all its rates share compiled passes (far less "
                            "compiling; the padding adds ~1-3 us per padded sample to the lower "
@@ -179,6 +193,18 @@ def _consistent(spec: Spec, ctx: _Ctx, where: str) -> None:
         bad("ray_rates", f"{spec.table} with methods \"ray\" needs the compared ray rate")
     if spec.frame and spec.frame < spec.height:
         bad("frame", f"must be 0 or >= height ({spec.height})")
+    if spec.windows and spec.frame:
+        bad("frame", "must be 0 with windows (the frame is width x height)")
+    if spec.windows:
+        from hairjax.experiments.windows import sample_windows
+
+        try:
+            sample_windows(spec.width, spec.height, spec.windows, spec.window,
+                           spec.window_margin, spec.seed)
+        except ValueError as e:
+            bad("windows", str(e).removeprefix("windows: "))
+    if spec.equivalence == "strict" and spec.repeats < 2:
+        bad("repeats", "the strict rule compares reference frames: must be >= 2")
 
 
 def spec_from_dict(raw: Any, preset: str | None = None, source: str = "<dict>") -> Spec:

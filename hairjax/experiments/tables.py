@@ -1,11 +1,12 @@
 """What each paper table measures, from the renders a ``Runner`` makes.
 
-Equivalence rule (``Spec.equivalence``): a cone image is *equivalent to the reference* when its
-RMS against reference frame 0 is at most the reference's own mean seed-to-seed RMS (frame i
-against frame 0, i = 1 .. repeats - 1), i.e. the cone image is no farther from the reference than
-another reference frame is. With one frame (or ``equivalence = "threshold"``) the bound is
-``equivalence_threshold`` percent. The paper judged equivalence by eye: its asterisks fit no
-single RMS threshold (Natural 4x4 at 1.53% is starred, Wavy 4x4 at 1.14% is not).
+Errors (``metrics``): RMS, FLIP and SSIM over the counted pixels (the window interiors with
+``spec.windows``), each cone row against reference frame 0, and against the mean of the
+reference frames for the equal-error speedup. Equivalence (``equivalence``): all three rules
+are reported; ``spec.equivalence`` ("paper" or "strict") picks the one behind the starred rate
+and the Speedup column. Times are medians over a render's timing runs (cones) or frames
+(reference), with their range; the reference also reports the paper's mean and standard
+deviation ("variation").
 """
 
 from __future__ import annotations
@@ -15,7 +16,9 @@ import time
 
 import numpy as np
 
-from hairjax.experiments.runner import Runner, mean_time, rms_percent, time_variation
+from hairjax.experiments import equivalence as eqv
+from hairjax.experiments.metrics import error_metrics
+from hairjax.experiments.runner import Runner, mean_time, time_variation
 
 __all__ = ["TABLES", "equivalence_rule", "run_table"]
 
@@ -23,41 +26,58 @@ PHASES = ("shading", "transmittance", "trace")  # the paper's column order
 
 
 def equivalence_rule(spec) -> str:
-    if spec.equivalence == "seed" and spec.repeats >= 2:
-        others = "frame 1" if spec.repeats == 2 else f"frames 1..{spec.repeats - 1}"
-        return f"cone RMS <= the reference's mean seed-to-seed RMS ({others} against frame 0)"
-    why = "" if spec.equivalence == "threshold" else " (one reference frame: no seed-to-seed RMS)"
-    return f"cone RMS <= {spec.equivalence_threshold:g}%{why}"
+    """The rule behind the Equiv. and Speedup columns."""
+    if spec.equivalence == "strict":
+        return eqv.RULES["strict"]
+    return f"(a) paper: RMS against reference frame 0 <= {spec.equivalence_threshold:g}%"
+
+
+def _times(renders) -> dict:
+    t = [r.seconds for r in renders]
+    return {"seconds": t, "median_seconds": statistics.median(t), "min_seconds": min(t),
+            "max_seconds": max(t)}
 
 
 def reference_stats(run: Runner, scene: str, bvh: str) -> dict:
-    """Reference frames: mean time, variation, seed-to-seed RMS, the equivalence bound."""
+    """Reference frames: times (median, range, mean, variation), frame 1.. against frame 0
+    (RMS, FLIP, SSIM: the strict rule's bounds), frame 0 and the frames' mean image."""
     s = run.spec
     refs = run.references(scene, bvh)
-    noise = [rms_percent(r.image, refs[0].image) for r in refs[1:]]
-    if s.equivalence == "seed" and noise:
-        bound, rule = statistics.fmean(noise), "seed"
-    else:
-        bound, rule = s.equivalence_threshold, "threshold"
+    wins = run.windows
+    frame_err = [error_metrics(refs[0].image, r.image, wins) for r in refs[1:]]
+    mean_image = np.mean([np.asarray(r.image, np.float64) for r in refs], axis=0)
     phases = {p: sum(r.timings[p] for r in refs) for p in PHASES}
+    rms = [e["rms"] for e in frame_err]
     return {"rate": s.reference_rate, "frames": len(refs), "keys": [r.key for r in refs],
-            "seconds": [r.seconds for r in refs], "mean_seconds": mean_time(refs),
-            "variation_seconds": time_variation(refs), "seed_rms": noise,
-            "seed_rms_mean": statistics.fmean(noise) if noise else None,
-            "bound": bound, "rule": rule, "phase_seconds": phases, "image": refs[0].image,
+            **_times(refs), "mean_seconds": mean_time(refs),
+            "variation_seconds": time_variation(refs), "frame_errors": frame_err,
+            "seed_rms": rms, "seed_rms_mean": statistics.fmean(rms) if rms else None,
+            "seed_flip_mean": statistics.fmean(e["flip"] for e in frame_err) if rms else None,
+            "phase_seconds": phases, "image": refs[0].image, "mean_image": mean_image,
             "alpha_mean": float(refs[0].alpha.mean())}
+
+
+def passes(spec, point: dict, ref: dict) -> bool:
+    """``point`` equivalent under the spec's rule (``equivalence_rule``)."""
+    if spec.equivalence == "strict":
+        b = eqv.strict_bounds(ref["seed_rms"], [e["flip"] for e in ref["frame_errors"]])
+        return eqv.strict_margin(point, b) <= 1.0
+    return point["rms"] <= spec.equivalence_threshold
 
 
 def cone_point(run: Runner, scene, bvh, rate, ref, coverage=None) -> dict:
     rs = run.frames(scene, bvh, "cone", rate, run.spec.timing_repeats, coverage)
-    seconds = mean_time(rs)
-    err = rms_percent(rs[0].image, ref["image"])
-    return {"rate": rate, "spp": rate * rate, "coverage": rs[0].coverage, "seconds": seconds,
-            "rms": err, "equivalent": err <= ref["bound"],
-            "speedup": ref["mean_seconds"] / max(seconds, 1e-12), "keys": [r.key for r in rs],
-            "phase_seconds": {p: sum(r.timings[p] for r in rs) for p in PHASES},
-            "alpha_mean": float(rs[0].alpha.mean()),
-            "overflow_samples": sum(r.status["fragment_overflow_samples"] for r in rs)}
+    times = _times(rs)
+    err = error_metrics(ref["image"], rs[0].image, run.windows)
+    vs_mean = error_metrics(ref["mean_image"], rs[0].image, run.windows)
+    p = {"rate": rate, "spp": rate * rate, "coverage": rs[0].coverage, **times, **err,
+         "vs_mean": vs_mean, "keys": [r.key for r in rs],
+         "phase_seconds": {p: sum(r.timings[p] for r in rs) for p in PHASES},
+         "alpha_mean": float(rs[0].alpha.mean()),
+         "overflow_samples": sum(r.status["fragment_overflow_samples"] for r in rs)}
+    p["equivalent"] = passes(run.spec, p, ref)
+    p["speedup"] = ref["median_seconds"] / max(p["median_seconds"], 1e-12)
+    return p
 
 
 def lowest_equivalent(run, scene, bvh, ref, rates, known: dict) -> int | None:
@@ -72,11 +92,43 @@ def lowest_equivalent(run, scene, bvh, ref, rates, known: dict) -> int | None:
 
 
 def _ref_public(ref: dict) -> dict:
-    return {k: v for k, v in ref.items() if k != "image"}
+    return {k: v for k, v in ref.items() if k not in ("image", "mean_image")}
+
+
+def ray_points(run: Runner, scene: str, bvh: str, ref: dict) -> list[dict]:
+    """The stochastic ray tracer's error-vs-time points at ``spec.ray_rates``, against the mean
+    of the reference frames. Their seeds follow the reference's (frame ``repeats``), so no
+    point shares a jitter sequence with a frame of that mean."""
+    s = run.spec
+    out = []
+    for rate in s.ray_rates:
+        r = run.render(scene, bvh, "ray", rate, frame=s.repeats)
+        e = error_metrics(ref["mean_image"], r.image, run.windows)
+        out.append({"method": "ray", "rate": rate, "spp": rate * rate, "seconds": r.seconds,
+                    "rms": e["rms"], "flip": e["flip"], "ssim": e["ssim"], "key": r.key})
+    return out
+
+
+def rules(spec, cones: list[dict], ref: dict, rays: list[dict]) -> dict:
+    """The three rules (``equivalence``) over a scene's cone rows of the table's coverage."""
+    out = {"paper": eqv.paper_rule(cones, spec.equivalence_threshold)}
+    if ref["frame_errors"]:
+        out["strict"] = eqv.strict_rule(cones, ref["seed_rms"],
+                                        [e["flip"] for e in ref["frame_errors"]])
+    else:
+        out["strict"] = {"rate": None, "margin": None, "note": "one reference frame"}
+    eq = {}
+    for c in cones:
+        eq[c["rate"]] = {m: eqv.equal_error_speedup(
+            [(p["seconds"], p[m]) for p in rays], c["vs_mean"][m], c["median_seconds"])
+            for m in ("flip", "rms")}
+    out["equal_error"] = eq
+    return out
 
 
 def cone_sweep(run: Runner) -> dict:
-    """Tables 2 and 3: cone time and RMS per rate, the reference's time and variation."""
+    """Tables 2 and 3: cone time and errors per rate, the reference's time and variation, the
+    three equivalence rules."""
     s = run.spec
     bvh = s.bvh[0]
     rows, points = [], []
@@ -88,21 +140,16 @@ def cone_sweep(run: Runner) -> dict:
         extra = []
         for cov in s.coverage[1:]:
             extra += [cone_point(run, scene, bvh, r, ref, cov) for r in s.rates]
-        rays = []
-        for rate in s.ray_rates:
-            r = run.render(scene, bvh, "ray", rate)
-            rays.append({"method": "ray", "rate": rate, "spp": rate * rate, "seconds": r.seconds,
-                         "rms": rms_percent(r.image, ref["image"])})
-        for i, t in enumerate(ref["seconds"][1:]):
-            rays.append({"method": "ray", "rate": s.reference_rate, "spp": s.reference_rate ** 2,
-                         "seconds": t, "rms": ref["seed_rms"][i], "reference_frame": i + 1})
-        for p in [*known.values(), *extra]:
-            points.append({"scene": scene, "method": "cone", **{k: p[k] for k in (
-                "rate", "spp", "coverage", "seconds", "rms")}})
+        rays = ray_points(run, scene, bvh, ref)
+        cones = [known[r] for r in sorted(known)]
+        for p in [*cones, *extra]:
+            points.append({"scene": scene, "method": "cone", "seconds": p["median_seconds"],
+                           **{k: p[k] for k in ("rate", "spp", "coverage", "rms", "flip",
+                                                "ssim")}, "vs_mean": p["vs_mean"]})
         points += [{"scene": scene, "coverage": None, **p} for p in rays]
-        rows.append({"scene": scene, "reference": _ref_public(ref),
-                     "cones": [known[r] for r in sorted(known)], "columns": list(s.rates),
-                     "equivalent_rate": eq,
+        rows.append({"scene": scene, "reference": _ref_public(ref), "cones": cones,
+                     "columns": list(s.rates), "equivalent_rate": eq,
+                     "rules": rules(s, cones, ref, rays),
                      "speedup_at_equivalence": known[eq]["speedup"] if eq else None})
         run.release(scene)
     return {"rows": rows, "points": points}
@@ -123,7 +170,7 @@ def phases(run: Runner) -> dict:
             known[rate] = cone_point(run, scene, bvh, rate, ref)
         cone = known[rate]
         rows.append({"scene": scene, "cone_rate": rate, "equivalent": eq is not None,
-                     "cone_rms": cone["rms"], "bound": ref["bound"],
+                     "cone_rms": cone["rms"], "rule": equivalence_rule(s),
                      "ray_percent": _shares(ref["phase_seconds"]),
                      "cone_percent": _shares(cone["phase_seconds"]),
                      "ray_seconds": ref["phase_seconds"], "cone_seconds": cone["phase_seconds"]})
@@ -173,21 +220,28 @@ def bvh_table(run: Runner) -> dict:
     rows = []
     for scene in run.scenes():
         row = {"scene": scene}
-        for v in ("aabb", "hybrid"):
-            prepared = run.prepared(scene, v)
+        # the hybrid's two OBB layouts: its frames derived from the segments at traversal
+        # ("derived", the renders') or stored as matrices ("matrix")
+        for v, storage in (("aabb", None), ("hybrid", None), ("hybrid_matrix", "matrix")):
+            prepared = run.prepared(scene, v.split("_")[0], obb_storage=storage)
             row[v] = {"bytes": prepared.bvh["bytes"], "array_bytes": prepared.bvh["array_bytes"],
                       "nodes": prepared.bvh["nodes"], "obb_leaves": prepared.bvh["obb_leaves"],
+                      "obb_storage": prepared.bvh["obb_storage"],
                       "build_seconds": prepared.bvh["build_seconds"],
                       "transfer_seconds": transfer_seconds(prepared.tree, s.transfer_repeats)}
-        row["memory_overhead_percent"] = 100.0 * (row["hybrid"]["bytes"] / row["aabb"]["bytes"]
-                                                  - 1.0)
+        for v in ("hybrid", "hybrid_matrix"):
+            row[v]["memory_overhead_percent"] = 100.0 * (row[v]["bytes"] / row["aabb"]["bytes"]
+                                                         - 1.0)
+        row["memory_overhead_percent"] = row["hybrid"]["memory_overhead_percent"]
         pairs = _pair_renders(run, scene)
         for m in s.methods:
             a, h = pairs[(m, "aabb")], pairs[(m, "hybrid")]
-            trace = [statistics.fmean(r.timings["trace"] for r in x) for x in (a, h)]
-            row[m] = {"rate": a[0].rate, "aabb_seconds": mean_time(a),
-                      "hybrid_seconds": mean_time(h),
-                      "speedup": mean_time(a) / max(mean_time(h), 1e-12),
+            trace = [statistics.median(r.timings["trace"] for r in x) for x in (a, h)]
+            ta, th = _times(a), _times(h)
+            row[m] = {"rate": a[0].rate, "aabb_seconds": ta["median_seconds"],
+                      "hybrid_seconds": th["median_seconds"], "aabb_times": ta,
+                      "hybrid_times": th,
+                      "speedup": ta["median_seconds"] / max(th["median_seconds"], 1e-12),
                       "trace_speedup": trace[0] / max(trace[1], 1e-12), "frames": len(a)}
         rows.append(row)
         run.release(scene)
