@@ -319,19 +319,21 @@ def test_renders_of_a_method_share_the_tile_of_its_highest_rate_where_little_is_
     from hairjax.experiments.runner import PAD_LIMIT, Runner
 
     raw = _toml(CONFIGS / "table2.toml")
+    raw["presets"]["cpu"]["share_tiles"] = False
     spec = spec_from_dict(raw, "cpu", "table2")
     run = Runner(spec, RenderCache("/nonexistent", read=False))
     px = run.rendered_pixels
     cone = px * max(spec.sweep_rates) ** 2
-    sizes = {r: run.config("straight", "aabb", "cone", r).render.tile_samples for r in (1, 3, 4)}
-    assert sizes == {1: 0, 3: 0, 4: cone}  # 3x3 would be 44% padding in the 4x4's tile
-    assert 9 < 16 * (1 - PAD_LIMIT)
+    sizes = {r: run.config("straight", "aabb", "cone", r).render.tile_samples for r in (1, 4, 6)}
+    assert sizes == {1: 0, 4: 0, 6: cone}  # 4x4 would be 56% padding in the 6x6's tile
+    assert 16 < 36 * (1 - PAD_LIMIT)
     ref = run.config("straight", "aabb", "ray", spec.reference_rate).render.tile_samples
-    assert ref == px * spec.reference_rate ** 2
+    # the reference takes its own top-rate tile, here capped by the memory budget
+    assert ref == min(px * spec.reference_rate ** 2, driver.MAX_TILE_SAMPLES) > 0
     raw["presets"]["cpu"]["share_tiles"] = True
     shared = Runner(spec_from_dict(raw, "cpu", "table2"), RenderCache("/nonexistent"))
     assert {shared.config("straight", "aabb", "cone", r).render.tile_samples
-            for r in (1, 2, 3, 4)} == {cone}
+            for r in (1, 2, 3, 4, 5, 6)} == {cone}
     # The tiling is not part of a render's cache key: another table's tiles share its renders.
     one = shared.config("straight", "aabb", "cone", 1)
     assert render_key(one.with_render(tile_samples=0), 0) == render_key(one, 0)
