@@ -1,4 +1,4 @@
-"""hairjax.render.at (adaptive transparency) against exact float64 step curves.
+"""hairjax.fragments.at (adaptive transparency) against exact float64 step curves.
 
 Each case inserts N fragments into one K-node structure inside a ``lax.fori_loop`` (as the
 traversal does), vmapped over a batch and jitted; the oracle is the exact visibility
@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hairjax.render.at import ATState, at_init, at_insert, at_total, at_visibility
+from hairjax.fragments.at import ATState, at_init, at_insert, at_total, at_visibility
 
 B = 64  # cases per batch
 

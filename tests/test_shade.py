@@ -151,7 +151,8 @@ def test_point_colors_shades_only_real_points_and_does_not_depend_on_the_tile():
     # ``passes.point_colors`` shades the real points in chunks: zero for empty slots, the same
     # colour as shading the slot directly, and the same colour whatever the batch it is in (here
     # slices of the samples: 2 chunks for all of them, 1 for a slice).
-    from hairjax.render import passes, sparse
+    from hairjax.fragments import sparse
+    from hairjax.render import passes
 
     rng = np.random.default_rng(0)
     s, k, q = 448, 8, 4

@@ -106,7 +106,7 @@ def test_one_tile_or_three_padded_ones_render_the_same_bits():
 
 def test_cone_tiles_render_the_same_bits():
     # The cone's shading points are recomputed only for the kept fragments, in chunks
-    # (``render.sparse.map_where``); a fragment's points must not depend on its tile.
+    # (``fragments.sparse.map_where``); a fragment's points must not depend on its tile.
     c = lambda **r: cfg(method="cone", cutoff="paper", **r)
     scene = driver.prepare(c())
     one = driver.render(c(tile_pixels=480), scene)

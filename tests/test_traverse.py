@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from hairjax.bvh import build, hybrid, layout
+from hairjax.fragments import at as atmod
 from hairjax.oracle import all_hits_np
-from hairjax.render import at as atmod
 from hairjax.traverse.anyhit import shadow_kernel
 from hairjax.traverse.closest import FAR, closest_kernel
 from hairjax.traverse.pool import run_plain, run_pool

@@ -18,8 +18,8 @@ from hairjax.bvh import build as bvh_build
 from hairjax.bvh import hybrid, layout, treelets
 from hairjax.camera import camera_from_config
 from hairjax.config import Config, load_hair
+from hairjax.fragments import at as atmod
 from hairjax.hair import segments_of
-from hairjax.render import at as atmod
 from hairjax.render import compiled as compiled_passes
 from hairjax.render.mask import MASK_POINTS
 from hairjax.render.passes import Lights, shading_pass, transmittance_pass

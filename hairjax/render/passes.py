@@ -20,9 +20,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hairjax.render import at as atmod
+from hairjax.fragments import at as atmod
+from hairjax.fragments import sparse
 from hairjax.render import shade as shademod
-from hairjax.render import sparse
 from hairjax.traverse.anyhit import shadow_kernel_of
 from hairjax.traverse.closest import FAR
 from hairjax.traverse.pool import run_pool

@@ -18,67 +18,37 @@ coverage estimate of the segment inside the cone (``hairjax.geometry.coverage``)
   ``cone_coverage_analytic`` (strand-end flags from ``strand_ends``). A hit is a fragment
   (depth, prim, coverage f); every fragment feeds AT with tau = (1 - f) + f * transparency, and
   the k nearest by depth are kept.
-* cut-off (as ``closest_kernel``): "paper": tcut = min(tcut, factor * depth) after each fragment;
-  "exact": tcut = the k-th depth once k fragments are held (the kept list is then exact).
+* sink: ``sinks.k_closest`` with the coverage as payload (``frag_f``), the paper or exact
+  cut-off, and the hit buffer, as for rays.
 
 The lane keeps no shading points: the pass recomputes them for the k kept fragments after the
 walk (``fragment_points``), k coverage evaluations per cone instead of carrying and shifting a
-[k, q, 3] array on every step. The insert is software-pipelined as in ``closest_kernel``, and
-fragments wait in a per-lane buffer before they enter AT (and, for the paper rule, the list),
-as there (``hit_buffer``; 0 = insert in the step): bit-identical results.
+[k, q, 3] array on every step. A step makes up to ``NODES_PER_STEP`` node tests before its one
+coverage evaluation: only ~5-10% of the nodes a cone visits are leaves it tests, and a coverage
+costs several box tests. 8 was the fastest of 4-16 on the cone 2x2 trace pass at 256x256 over
+the default groom and straight.hair (12-16 won on the groom and lost more on straight.hair).
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax
 import jax.numpy as jnp
 
+from hairjax.fragments import sparse
 from hairjax.geometry.aabb import safe_inv3
 from hairjax.geometry.cone import Cone, cone_aabb, cone_obb
 from hairjax.geometry.coverage import cone_coverage_analytic, cone_coverage_rays5
-from hairjax.render import at as atmod
-from hairjax.render import sparse
-from hairjax.traverse import hitbuffer
-from hairjax.traverse.closest import FAR, HIT_BUFFER
-from hairjax.traverse.pool import Kernel
-from hairjax.traverse.prims import leaf_obb, walk_to_leaf
+from hairjax.traverse import sinks
+from hairjax.traverse.closest import HIT_BUFFER
+from hairjax.traverse.prims import leaf_obb
+from hairjax.traverse.walk import FAR, Probe, Query, walk_kernel
 
 END0, END1 = 1, 2  # bits of the strand-end flags: p0 / p1 is a strand end
-# Node tests per step (``cone_kernel``); any value >= 1 gives the same result. Measured (session
-# 10, ad hoc /tmp/s10/conev.py: the cone 2x2 trace pass at 256x256 on 2 host devices, medians of
-# 5 alternating runs, bit-identical): 4 -> 8 took the default groom 1.14 -> 0.96 s and
-# 0.86 -> 0.82 s, the opaque groom 0.95 -> 0.88 s, straight.hair 5.46 -> 5.15 s, opaque
-# straight.hair 5.30 -> 5.10 s and 4.25 -> 4.08 s. 12 and 16 were faster on the groom, slower
-# on straight.hair (0.82 / 0.78 s; 4.52 / 4.72 s against 4.08 s at 8).
+# Node tests per step (module docstring); any value >= 1 gives the same result.
 NODES_PER_STEP = 8
 
 
 RESULTS = ("frag_t", "frag_prim", "frag_f", "at", "tests", "overflow", "culled_full")  # emit's
-
-
-class ConeLane(NamedTuple):
-    node: jax.Array  # int32 next node to visit; N = finished
-    o: jax.Array  # [3] apex
-    d: jax.Array  # [3] unit axis
-    tan_a: jax.Array  # float32 tan(half-angle)
-    tcut: jax.Array  # float32 culling depth
-    frag_t: jax.Array  # [k] float32 ascending fragment depths (FAR = empty)
-    frag_prim: jax.Array  # [k] int32 segment of each fragment (-1 = empty)
-    frag_f: jax.Array  # [k] float32 coverage of each fragment (0 = empty)
-    at: tuple  # adaptive transparency state
-    tests: jax.Array  # [2] int32 (node box tests, primitive coverage tests)
-    overflow: jax.Array  # int32 fragments that did not fit the k-list (kept only in AT)
-    culled_full: jax.Array  # int32 nodes entered beyond the k-th of a full list (exact rule)
-    pend_hit: jax.Array  # bool: the previous step found a fragment not yet inserted
-    pend_t: jax.Array  # float32 its depth
-    pend_prim: jax.Array  # int32 its segment
-    pend_f: jax.Array  # float32 its coverage
-    buf_t: jax.Array  # [B] float32 fragments found but not yet in AT (closest.py: hit buffer)
-    buf_prim: jax.Array  # [B] int32 their segments
-    buf_f: jax.Array  # [B] float32 their coverages
-    buf_n: jax.Array  # int32 fragments in the buffer, in found order
 
 
 def strand_ends(prims):
@@ -139,20 +109,6 @@ def prim_coverage(prims, ends, prim, o, d, tan_a, *, coverage, coverage_rule, q,
                                   points=points)
 
 
-def insert_sorted3(ts, ids, fs, t, prim, f, ok):
-    """Insert (t, prim, f) into the ascending k-list; the farthest falls off. No-op if not ok."""
-    k = ts.shape[0]
-    pos = jnp.sum((ts <= t).astype(jnp.int32))
-    idx = jnp.arange(k)
-
-    def put(xs, x):
-        prev = jnp.concatenate([xs[:1], xs[:-1]])
-        new = jnp.where(idx < pos, xs, jnp.where(idx == pos, x, prev))
-        return jnp.where(ok, new, xs)
-
-    return put(ts, t), put(ids, prim), put(fs, f)
-
-
 def _check(cutoff, coverage, q, points="spiral"):
     if cutoff not in ("paper", "exact"):
         raise ValueError(f"cutoff must be 'paper' or 'exact', not {cutoff!r}")
@@ -165,153 +121,53 @@ def _check(cutoff, coverage, q, points="spiral"):
         raise ValueError(f"shading points q must be >= 1, got {q}")
 
 
+def cone_query(tree, prims, origins, axes, tan_half, *, coverage, coverage_rule, q, points):
+    """``walk.Query`` of the cones ``origins, axes`` [C, 3], ``tan_half`` [C]: the node test is
+    ``node_cone_hit``, the leaf test the fragment's coverage (payload: its coverage f)."""
+    ends = strand_ends(prims) if coverage == "analytic" else None
+
+    def start(i):
+        return origins[i], axes[i], jnp.asarray(tan_half[i], jnp.float32)
+
+    def bind(cone):
+        o = (cone[0][0], cone[0][1], cone[0][2])
+        d = (cone[1][0], cone[1][1], cone[1][2])
+        tan_a = cone[2]
+        inv = safe_inv3(d)
+
+        def leaf(found, p):
+            ch = prim_coverage(prims, ends, p, o, d, tan_a, coverage=coverage,
+                               coverage_rule=coverage_rule, q=q, points=points)
+            return (found, ch.hit & found, jnp.asarray(ch.depth, jnp.float32),
+                    (jnp.asarray(ch.coverage, jnp.float32),))
+
+        return Probe(lambda i, tmax: node_cone_hit(tree, i, o, d, inv, tan_a, tmax), leaf, FAR)
+
+    return Query(start, bind)
+
+
 def cone_kernel(tree, prims, origins, axes, tan_half, *, k=8, at_nodes=8, cutoff="paper",
                 factor=1.13, coverage="rays5", coverage_rule=True, q=4,
                 nodes_per_step=NODES_PER_STEP, hit_buffer=HIT_BUFFER, points="spiral"):
     """Kernel (``pool.Kernel``) for the cones ``origins, axes`` [C, 3], ``tan_half`` [C].
 
-    ``nodes_per_step`` (static): node tests per step before the step's one coverage evaluation
-    (see ``step``); any value gives the same result, as does ``hit_buffer`` (fragments buffered
-    per lane before AT, see ``closest_kernel``; 0 = none). emit: ``frag_t`` [k] (FAR = empty),
-    ``frag_prim`` [k] (-1), ``frag_f`` [k] (0), ``at``, ``tests`` [2] (node box tests, primitive
-    coverage tests), ``overflow`` (fragments that did not fit the list: each insert into a full
-    list drops one), ``culled_full`` (exact cut-off: nodes entered beyond the k-th depth of a
-    full list, culled unseen; see closest.py).
+    ``nodes_per_step`` (static): node tests per step before the step's one coverage evaluation;
+    any value gives the same result, as does ``hit_buffer`` (fragments buffered per lane before
+    AT, ``sinks.k_closest``; 0 = none). emit: ``frag_t`` [k] (FAR = empty), ``frag_prim`` [k]
+    (-1), ``frag_f`` [k] (0), ``at``, ``tests`` [2] (node box tests, primitive coverage tests),
+    ``overflow`` (fragments that did not fit the list: each insert into a full list drops one),
+    ``culled_full`` (exact cut-off: nodes entered beyond the k-th depth of a full list, culled
+    unseen).
     """
     _check(cutoff, coverage, q, points)
     if nodes_per_step < 1:
         raise ValueError(f"nodes_per_step must be >= 1, got {nodes_per_step}")
-    if hit_buffer < 0:
-        raise ValueError(f"hit_buffer must be >= 0, got {hit_buffer}")
-    num_nodes = tree.num_nodes
-    ends = strand_ends(prims) if coverage == "analytic" else None
-    nbuf = int(hit_buffer)
-    list_in_step = nbuf == 0 or cutoff == "exact"  # the exact cut-off reads the k-th depth
-
-    def list_insert(ft, fp, ff, overflow, hit, t, p, f):
-        full = fp[k - 1] >= 0
-        overflow = overflow + (hit & full).astype(jnp.int32)
-        ft, fp, ff = insert_sorted3(ft, fp, ff, t, p, f, hit)
-        return ft, fp, ff, overflow
-
-    def at_insert(at_state, hit, t, p, f):
-        tau = (1.0 - f) + f * prims.tau(p)
-        at_new = atmod.at_insert(at_state, t, tau)
-        return jax.tree_util.tree_map(lambda a, b: jnp.where(hit, a, b), at_new, at_state)
-
-    def insert_buffered(s, hit, t, p, f):
-        """One buffered fragment into AT (and the list, if it is not kept current)."""
-        ft, fp, ff, overflow = s["frag_t"], s["frag_prim"], s["frag_f"], s["overflow"]
-        if not list_in_step:
-            ft, fp, ff, overflow = list_insert(ft, fp, ff, overflow, hit, t, p, f)
-        return {"frag_t": ft, "frag_prim": fp, "frag_f": ff, "overflow": overflow,
-                "at": at_insert(s["at"], hit, t, p, f)}
-
-    def init(item):
-        live = item >= 0
-        i = jnp.maximum(item, 0)
-        return ConeLane(
-            node=jnp.where(live, 0, num_nodes).astype(jnp.int32),
-            o=origins[i],
-            d=axes[i],
-            tan_a=jnp.asarray(tan_half[i], jnp.float32),
-            tcut=jnp.float32(FAR),
-            frag_t=jnp.full((k,), FAR, jnp.float32),
-            frag_prim=jnp.full((k,), -1, jnp.int32),
-            frag_f=jnp.zeros((k,), jnp.float32),
-            at=atmod.at_init(at_nodes),
-            tests=jnp.zeros((2,), jnp.int32),
-            overflow=jnp.int32(0),
-            culled_full=jnp.int32(0),
-            pend_hit=jnp.bool_(False),
-            pend_t=jnp.float32(FAR),
-            pend_prim=jnp.int32(0),
-            pend_f=jnp.float32(0.0),
-            buf_t=jnp.full((nbuf,), FAR, jnp.float32),
-            buf_prim=jnp.zeros((nbuf,), jnp.int32),
-            buf_f=jnp.zeros((nbuf,), jnp.float32),
-            buf_n=jnp.int32(0),
-        )
-
-    def step(lane):
-        # Pipelined as closest_kernel.step: insert the fragment found by the previous step,
-        # then test this step's node (a fresh coverage result fed straight into the [k]-wide
-        # list/AT updates gets fused into them by XLA:CPU, ~10x slower).
-        hit, t, p, f = lane.pend_hit, lane.pend_t, lane.pend_prim, lane.pend_f
-        ft, fp, ff, overflow = lane.frag_t, lane.frag_prim, lane.frag_f, lane.overflow
-        if list_in_step:
-            ft, fp, ff, overflow = list_insert(ft, fp, ff, overflow, hit, t, p, f)
-        at_state, buf_n = lane.at, lane.buf_n
-        buf_t, buf_prim, buf_f = lane.buf_t, lane.buf_prim, lane.buf_f
-        if nbuf == 0:
-            at_state = at_insert(at_state, hit, t, p, f)
-        else:  # the pool flushes a full buffer before the next step (flush_due)
-            (buf_t, buf_prim, buf_f), buf_n = hitbuffer.put((buf_t, buf_prim, buf_f), buf_n,
-                                                            hit, (t, p, f))
-        if cutoff == "paper":
-            tcut = jnp.where(hit, jnp.minimum(lane.tcut, factor * t), lane.tcut)
-        else:
-            tcut = jnp.where(fp[k - 1] >= 0, ft[k - 1], lane.tcut)
-
-        # Up to ``nodes_per_step`` node tests, stopping at the first leaf whose box is hit;
-        # then one coverage evaluation (for that leaf, if any). Under vmap every lane pays for
-        # the coverage on every step, and it costs several box tests (5-6 ray/cylinder tests,
-        # and the area), while only ~5-10% of the nodes a cone visits are leaves it tests. tcut
-        # changes only when a fragment is inserted, i.e. after a leaf, so the sequence of
-        # (node, tcut) tests is the same as with one node per step: same fragments, same counts.
-        o = (lane.o[0], lane.o[1], lane.o[2])
-        d = (lane.d[0], lane.d[1], lane.d[2])
-        inv = safe_inv3(d)
-        full_now = fp[k - 1] >= 0
-
-        def box_test(i):
-            if cutoff == "paper":
-                return node_cone_hit(tree, i, o, d, inv, lane.tan_a, tcut)[0], jnp.bool_(False)
-            # as closest_kernel: count what the exact cut-off culls beyond a full list
-            entered, t_enter = node_cone_hit(tree, i, o, d, inv, lane.tan_a, FAR)
-            box = entered & (t_enter <= tcut)
-            return box, entered & ~box & full_now
-
-        node, found, p, box_tests, culled = walk_to_leaf(tree, lane.node, nodes_per_step,
-                                                         box_test, lane.culled_full)
-        ch = prim_coverage(prims, ends, p, o, d, lane.tan_a, coverage=coverage,
-                           coverage_rule=coverage_rule, q=q, points=points)
-        tests = lane.tests + jnp.stack([box_tests, found.astype(jnp.int32)])
-        return ConeLane(
-            node=node,
-            o=lane.o,
-            d=lane.d,
-            tan_a=lane.tan_a,
-            tcut=tcut,
-            frag_t=ft,
-            frag_prim=fp,
-            frag_f=ff,
-            at=at_state,
-            tests=tests,
-            overflow=overflow,
-            culled_full=culled,
-            pend_hit=ch.hit & found,
-            pend_t=jnp.asarray(ch.depth, jnp.float32),
-            pend_prim=p,
-            pend_f=jnp.asarray(ch.coverage, jnp.float32),
-            buf_t=buf_t,
-            buf_prim=buf_prim,
-            buf_f=buf_f,
-            buf_n=buf_n,
-        )
-
-    def done(lane):
-        return (lane.node >= num_nodes) & ~lane.pend_hit
-
-    def emit(lane):
-        return {f: getattr(lane, f) for f in RESULTS}
-
-    if nbuf == 0:
-        return Kernel(init, step, done, emit)
-    return hitbuffer.buffered_kernel(
-        init, step, done, emit,
-        state_fields=("frag_t", "frag_prim", "frag_f", "overflow", "at"),
-        buf_fields=("buf_t", "buf_prim", "buf_f"), insert=insert_buffered)
+    sink = sinks.k_closest(k=k, at_nodes=at_nodes, cutoff=cutoff, factor=factor,
+                           hit_buffer=hit_buffer, payload=(("f", jnp.float32),),
+                           tau=lambda p, f: (1.0 - f) + f * prims.tau(p))
+    query = cone_query(tree, prims, origins, axes, tan_half, coverage=coverage,
+                       coverage_rule=coverage_rule, q=q, points=points)
+    return walk_kernel(tree, query, sink, nodes_per_step)
 
 
 def fragment_points(prims, origins, axes, tan_half, frag_t, frag_prim, *, coverage,
@@ -319,7 +175,7 @@ def fragment_points(prims, origins, axes, tan_half, frag_t, frag_prim, *, covera
     """Shading points of the kept fragments: (points [C, k, q, 3], ok [C, k, q]).
 
     Recomputes each kept fragment's ``ConeHit`` (the same function the walk ran; only for the
-    kept ones, ``render.sparse.map_where``) and takes its valid slots. Empty slots, and invalid
+    kept ones, ``fragments.sparse.map_where``) and takes its valid slots. Empty slots, and invalid
     points, get the apex (no huge numbers reach the shading maths) with ok False. Should a
     recomputation disagree with the walk at a rounding edge and give no valid point for a kept
     fragment, slot 0 is the axis point at the fragment's depth.

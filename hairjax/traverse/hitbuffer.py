@@ -21,12 +21,14 @@ passes of the default job ran 15-35% faster without it.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 from jax import lax
 
-from hairjax.render import sparse
-from hairjax.traverse.pool import Kernel
+from hairjax.fragments import sparse
 
 
 def put(bufs, n, hit, values):
@@ -83,28 +85,31 @@ def _drain_rows(state, bufs, n, insert):
     return lax.fori_loop(0, slots, one, state)
 
 
-def buffered_kernel(init, step, done, emit, *, state_fields, buf_fields, insert):
-    """``pool.Kernel`` with the buffer's flush and finish, for a lane (a NamedTuple) holding
-    ``state_fields`` (what a drain updates: the k-list, overflow, AT), ``buf_fields`` ([B]
-    arrays) and ``buf_n``. ``emit`` returns the item's result without the buffer; the buffer is
-    added to it here and drained by ``finish``. ``insert(state dict, ok, *entry) -> state
-    dict`` inserts one buffered hit."""
-    kept = (*buf_fields, "buf_n")
+class HitBuffer(NamedTuple):
+    """A sink's hit buffer: its state dict holds ``state_fields`` (what a drain updates: the
+    k-list, overflow, AT), ``buf_fields`` ([B] arrays, in the order ``put`` writes them) and
+    ``buf_n``. ``insert(state dict, ok, *entry) -> state dict`` takes in one buffered hit."""
 
-    def emit_buffered(lane):
-        return {**emit(lane), **{f: getattr(lane, f) for f in kept}}
+    state_fields: tuple
+    buf_fields: tuple
+    insert: Callable
 
-    def flush_due(lane):  # checked after every step; a step adds at most one hit
-        return lane.buf_n >= getattr(lane, buf_fields[0]).shape[0]
+    def held(self, hits):
+        """The buffer, emitted with the item's result for ``finish`` to drain."""
+        return {f: hits[f] for f in (*self.buf_fields, "buf_n")}
 
-    def flush(lane):
-        drained = drain({f: getattr(lane, f) for f in state_fields},
-                        tuple(getattr(lane, f) for f in buf_fields), lane.buf_n, insert)
-        return lane._replace(**drained, buf_n=jnp.int32(0))
+    def due(self, hits):
+        """Full: the pool flushes it before the next step, which may add one hit."""
+        return hits["buf_n"] >= hits[self.buf_fields[0]].shape[0]
 
-    def finish(res):  # all items at once: [C, ...]
-        drained = drain_all({f: res[f] for f in state_fields},
-                            tuple(res[f] for f in buf_fields), res["buf_n"], insert)
+    def flush(self, hits):
+        drained = drain({f: hits[f] for f in self.state_fields},
+                        tuple(hits[f] for f in self.buf_fields), hits["buf_n"], self.insert)
+        return {**hits, **drained, "buf_n": jnp.int32(0)}
+
+    def finish(self, res):
+        """All items' results at once ([C, ...]): the buffers drained, and dropped."""
+        kept = (*self.buf_fields, "buf_n")
+        drained = drain_all({f: res[f] for f in self.state_fields},
+                            tuple(res[f] for f in self.buf_fields), res["buf_n"], self.insert)
         return {**{f: v for f, v in res.items() if f not in kept}, **drained}
-
-    return Kernel(init, step, done, emit_buffered, flush_due, flush, finish)

@@ -154,41 +154,6 @@ def node_box_hit(tree, i, o, d, inv, tmax):
     return jnp.where(is_obb, ohit, hit), jnp.where(is_obb, ot, t_enter)
 
 
-def walk_to_leaf(tree, node, visits, box_test, culled):
-    """Up to ``visits`` node visits of the threaded walk (``hairjax.bvh.layout``) from ``node``,
-    stopping after the first leaf whose box is entered, for the closest-k ray and cone walks.
-
-    ``box_test(i) -> (box, cut)``: whether the walk enters node ``i``'s box, and whether the
-    visit counts as culled (the exact rule's ``culled_full``); the walk masks both for lanes
-    that are done. Returns (next node, found a leaf, its segment (meaningful only if found),
-    visits made, ``culled`` plus the visits counted as culled). The cut-offs ``box_test`` reads
-    cannot change inside: only a hit moves them, and a hit is the leaf that ends the loop. So the
-    walk makes the same visits as one visit per step, and a kernel tests the leaf's primitive
-    after it.
-    A loop, not a Python unroll: the box test is compiled once, and stays its own small body.
-    """
-    num_nodes = tree.num_nodes
-
-    def visit(_, c):
-        node, found, count, culled = c
-        active = (node < num_nodes) & ~found
-        i = jnp.minimum(node, num_nodes - 1)
-        box, cut = box_test(i)
-        box = box & active
-        leaf = box & (tree.prim[i] >= 0)
-        # the walk stays AT the leaf; its segment is read once, after the loop
-        nxt = jnp.where(leaf, i, jnp.where(box, i + 1, tree.skip[i]))
-        return (jnp.where(active, nxt, node), found | leaf, count + active.astype(jnp.int32),
-                culled + (cut & active).astype(jnp.int32))
-
-    node, found, count, culled = jax.lax.fori_loop(
-        0, visits, visit, (node, jnp.bool_(False), jnp.int32(0), culled))
-    # Carrying the leaf's segment through the loop instead made the ray walk's trace pass
-    # 10-18% slower (four alternating runs, session 9).
-    i = jnp.minimum(node, num_nodes - 1)
-    return jnp.where(found, i + 1, node), found, jnp.maximum(tree.prim[i], 0), count, culled
-
-
 def prim_hit(prims, prim, o, d, tmin, tmax):
     """Ray vs segment ``prim``: (hit, t)."""
     a, b = prims.p0[prim], prims.p1[prim]
