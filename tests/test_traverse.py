@@ -223,3 +223,31 @@ def test_items_not_run_hold_an_idle_lanes_result_with_idle(plain):
     assert (res["frag_prim"][:50] >= 0).any()
     assert (res["frag_prim"][50:] == -1).all() and (res["tests"][50:] == 0).all()
     assert (res["frag_t"][50:] == FAR).all() and (res["overflow"][50:] == 0).all()
+
+
+def test_walk_engine_with_a_collecting_sink_finds_every_hit_whatever_the_visits_per_step():
+    # The engine alone: the ray query into a sink that culls nothing and records every segment
+    # hit. It must see exactly the oracle's hits, and make the same visits and tests with one
+    # node visit per step as with several.
+    from hairjax.traverse.closest import ray_query
+    from hairjax.traverse.walk import Sink, walk_kernel
+
+    trees, prims, _, o, d = scene()
+
+    def put(s, hit, t, p, payload):
+        return {"seen": s["seen"].at[p].set(s["seen"][p] | hit)}, None
+
+    sink = Sink(init=lambda: {"seen": jnp.zeros((E,), bool)},
+                start=lambda s: (s, lambda probe, i: (probe.box(i, FAR)[0], None)),
+                put=put, emit=lambda s: s)
+    tree = trees["hybrid"]
+    query = ray_query(tree, prims, jnp.asarray(o), jnp.asarray(d))
+    one, many = (jax.tree_util.tree_map(np.asarray, jax.jit(
+        lambda v=v: run(walk_kernel(tree, query, sink, v)))()) for v in (1, 5))
+    np.testing.assert_array_equal(one["tests"], many["tests"])
+    np.testing.assert_array_equal(one["seen"], many["seen"])
+    assert "culled_full" not in one
+    for i in range(R):
+        _, idx = oracle_hits(i)
+        assert set(np.flatnonzero(one["seen"][i]).tolist()) == set(idx.tolist())
+    assert one["seen"].any(axis=1).sum() > R // 2

@@ -8,9 +8,9 @@ real ones only, CHUNK at a time.
 Each chunk is the same computation on the same shape, so a slot's result does not depend on
 where it falls: renders stay bit-identical across tile sizes and device counts
 (tests/test_render.py). The index list always holds one chunk more than the slots need, so that
-a chunk's slice of it stays dynamic. Where the list was exactly one chunk long (small tiles),
-XLA folded the slice away and fused the function differently, and one tile size gave results 1
-ulp apart from another. Against running the function on every slot in place, results may round
+a chunk's slice of it stays dynamic: a list exactly one chunk long (small tiles) lets XLA fold
+the slice away and fuse the function differently, and one tile size would give results 1 ulp
+apart from another. Against running the function on every slot in place, results may round
 differently by an ulp or two (XLA's fusion, not the maths).
 """
 

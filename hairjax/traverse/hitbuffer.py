@@ -1,22 +1,20 @@
-"""The per-lane hit buffer of the closest-k walks (``closest_kernel``, ``cone_kernel``).
+"""The per-lane hit buffer of the k-closest sink (``sinks.k_closest``), and its drains.
 
-A step appends the hit it found to B slots of the lane (one masked write per buffer) instead of
-inserting it into AT and the k-list, whose K+1-wide updates would otherwise run on every step
-of every lane. The buffer is drained in found order: pool-wide when any lane's is full (the
-pool's ``flush_due`` / ``flush``), and for every item after the walks (``finish``). A drain runs
-the kernel's own per-hit insert over all B slots (fixed trip count, slots past the count
-masked off), so the lists, AT states and counters are those of inserting each hit in its step.
+A step appends the hit it found to B slots of the lane (one masked write per payload,
+``put``) instead of inserting it into AT and the k-list, whose K+1-wide updates would otherwise
+run on every step of every lane. The buffer is drained in found order: pool-wide when any lane's
+is full (``HitBuffer.due`` / ``flush``, the pool's ``flush_due`` / ``flush``), and for every
+item after the walks (``HitBuffer.finish``). A drain runs the sink's own per-hit insert over all
+B slots (fixed trip count, slots past the count masked off), so the lists, AT states and
+counters are those of inserting each hit in its step.
 
-The final drain (``drain_all``) takes slot j only into the items that hold a j-th hit, gathered,
-when few do. Over every item at once it inserted B slots into each of them, nearly all masked
-off: on opaque straight.hair most rays end with a hit or two buffered, and that drain was 21% of
-the ray trace pass. Gathered, it took 208 -> ~89 ms of the pass's 952 -> 758 ms (summed over
-both devices, medians of 3 profiled renders, `python -m hairjax.bench.profile_passes`;
-docs/notes/hit-buffer.md). The items it skips are the ones the full drain
-masks, so the results are the same. It also gathers, once, the items holding any buffered hit
-before those per-slot passes (session 11): the rest (rays whose buffers the walk had already
-flushed, missed rays, a tile's padding) had taken slot 0's full-width insert, and the trace
-passes of the default job ran 15-35% faster without it.
+The final drain (``drain_all``) first gathers the items holding any buffered hit (rays whose
+buffer the walk already flushed, missed rays and a tile's padding hold none), then takes slot j
+only into the items that hold a j-th hit, gathered, when few do. A drain over every item at once
+inserts B slots into each, nearly all masked off: on opaque straight.hair most rays end with a
+hit or two buffered, and that drain was 21% of the ray trace pass; gathered, it is ~12%
+(``python -m hairjax.bench.profile_passes``; docs/notes/hit-buffer.md). The items
+skipped are the ones the full drain masks, so the results are the same.
 """
 
 from __future__ import annotations
