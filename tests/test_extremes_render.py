@@ -18,7 +18,7 @@ from hairjax.bench.extremes.kernels import HAVE_CONE, geo_of, prims_of, tree_of
 from hairjax.bench.extremes.renders import measure_render, render_case, render_config
 from hairjax.bench.extremes.scenes import FOV_FAR
 from hairjax.config import LightConfig
-from hairjax.render import at as atmod
+from hairjax.fragments import at as atmod
 from hairjax.render.passes import Lights
 
 

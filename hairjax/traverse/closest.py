@@ -12,9 +12,9 @@ opaque straight.hair at 256x256 it visits ~56 nodes per ray instead of the paper
 (``docs/notes/opaque-cut.md``). Hair with no opaque segment compiles without it.
 
 The defaults are the fastest settings measured on the trace pass at 256x256, one ray per pixel
-(the pass times ``python -m hairjax.bench.profile_passes`` prints): a step makes up to 4 node visits (8
-were no faster, 16 slower), and each lane buffers 16 hits (8 and 16 both ~1.3-1.5x faster than
-no buffer; 16 flushes less often).
+(the pass times ``python -m hairjax.bench.profile_passes`` prints): a step makes up to 4 node
+visits (8 were no faster, 16 slower), and each lane buffers 16 hits (8 and 16 both ~1.3-1.5x
+faster than no buffer; 16 flushes less often).
 """
 
 from __future__ import annotations

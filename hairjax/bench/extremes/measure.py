@@ -27,7 +27,7 @@ from hairjax.bench.extremes.kernels import (
     truth_shadow,
 )
 from hairjax.bench.extremes.truth import RayTruth, check_k_nearest, oracle_truth, spiral_rays_np
-from hairjax.render import at as atmod
+from hairjax.fragments import at as atmod
 from hairjax.traverse.closest import FAR
 from hairjax.traverse.prims import strand_end_flags
 
