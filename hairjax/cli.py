@@ -59,7 +59,7 @@ def _describe(source: str, kind: str, scene) -> dict:
 
 def _load_source(source: str, scale: float | None, seed: int | None):
     """(Hair, description dict) for a procedural scene name, a .hair file or a .toml config."""
-    from hairjax.config import load_hair
+    from hairjax.scene import load_hair
 
     config, kind = _source_config(source, scale, seed)
     return load_hair(config.scene), _describe(source, kind, config.scene)
@@ -164,8 +164,8 @@ def _run_bvh(args: argparse.Namespace) -> int:
         raise ConfigError(f"--repeat {args.repeat}: must be at least 1")
     config, kind = _source_config(args.source, args.scale, args.seed, args.sets, "hairjax bvh")
     from hairjax.bvh import stats
-    from hairjax.config import load_hair
     from hairjax.hair import segments_of
+    from hairjax.scene import load_hair
 
     desc = _describe(args.source, kind, config.scene)
     segments = segments_of(load_hair(config.scene), config.scene.radius_factor)

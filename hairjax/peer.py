@@ -35,10 +35,11 @@ import time
 
 import numpy as np
 
-from hairjax.config import config_from_dict, load_hair
+from hairjax.config import config_from_dict
 from hairjax.errors import HairjaxError
 from hairjax.hair import Hair
 from hairjax.hairfile import write_hair
+from hairjax.scene import load_hair
 
 __all__ = ["PeerMissing", "cap_estimate", "coverage_stats", "curve_text", "find_libllvm",
            "import_mitsuba", "opaque_config", "parse_curves", "point_radii", "ray_throughput",

@@ -7,15 +7,9 @@ import numpy as np
 import pytest
 
 from hairjax import ConfigError, Hair
-from hairjax.config import (
-    DEFAULT_LIGHTS,
-    config_from_dict,
-    default_config,
-    load_config,
-    load_hair,
-    reference_markdown,
-    subsample_strands,
-)
+from hairjax.config import DEFAULT_LIGHTS, config_from_dict, default_config, load_config
+from hairjax.config.reference import reference_markdown
+from hairjax.scene import load_hair, subsample_strands
 
 ROOT = Path(__file__).resolve().parents[1]
 # Render configs; configs/experiments/ holds experiment specs (tests/test_experiments.py).

@@ -33,9 +33,9 @@ import jax
 import numpy as np
 
 from hairjax.bvh import stats
-from hairjax.config import data_dir
 from hairjax.errors import HairjaxError
 from hairjax.hair import segments_of
+from hairjax.scene import data_dir
 from hairjax.scenes import make_scene, scene_names
 
 FILE = "straight.hair"

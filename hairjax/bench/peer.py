@@ -50,8 +50,9 @@ from pathlib import Path
 from hairjax import peer
 from hairjax.bench import ROOT, host_devices
 from hairjax.camera import make_camera
-from hairjax.config import config_from_dict, data_dir, load_config
+from hairjax.config import config_from_dict, load_config
 from hairjax.errors import HairjaxError
+from hairjax.scene import data_dir
 
 PEER_VIEW = {"position": (-0.7984524, 145.086549, 20.484703),
              "target": (-0.7984524, -4.913451, 20.484703), "up": (0.0, 0.0, 1.0), "fov": 40.0}

@@ -22,13 +22,14 @@ from pathlib import Path
 
 import numpy as np
 
-from hairjax.config import config_from_dict, load_hair
+from hairjax.config import config_from_dict
 from hairjax.errors import ConfigError
 from hairjax.experiments.cache import RenderCache, environment, render_key
 from hairjax.experiments.metrics import rms_percent
 from hairjax.experiments.spec import PAPER_ROWS, SCENE_DIR, Spec
 from hairjax.experiments.windows import Windows, sample_windows
 from hairjax.render import driver
+from hairjax.scene import load_hair
 
 __all__ = ["Render", "Runner", "error_parts", "rms_percent"]
 

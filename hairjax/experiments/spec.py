@@ -20,12 +20,22 @@ pixels, each with ``window_margin`` rendered but uncounted pixels around it
 from __future__ import annotations
 
 import dataclasses
-import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hairjax.config import _Bad, _bool, _Check, _Ctx, _fmt, _int, _num, procedural_names
+from hairjax.config import procedural_names
+from hairjax.config.check import (
+    BOOL,
+    BadValue,
+    Check,
+    Context,
+    checked_field,
+    integer,
+    number,
+    read_toml,
+    toml_repr,
+)
 from hairjax.errors import ConfigError
 
 __all__ = ["PRESETS", "SCENE_DIR", "TABLES", "Spec", "load_spec", "scene_names", "spec_from_dict"]
@@ -47,7 +57,7 @@ def scene_names() -> tuple[str, ...]:
     return tuple(sorted(names))
 
 
-def _list_of(item: _Check, doc: str, unique=True, nonempty=True) -> _Check:
+def _list_of(item: Check, doc: str, unique=True, nonempty=True) -> Check:
     def ok(v):
         if not isinstance(v, list) or (nonempty and not v):
             return False
@@ -57,31 +67,30 @@ def _list_of(item: _Check, doc: str, unique=True, nonempty=True) -> _Check:
 
     doc = ("a non-empty " if nonempty else "an ") + f"array of {doc}" + (
         ", no repeats" if unique else "")
-    return _Check(doc, ok, lambda v: tuple(item.conv(x) for x in v))
+    return Check(doc, ok, lambda v: tuple(item.conv(x) for x in v))
 
 
-def _member(options) -> _Check:
-    return _Check("one of " + ", ".join(_fmt(o) for o in options),
+def _member(options) -> Check:
+    return Check("one of " + ", ".join(toml_repr(o) for o in options),
                   lambda v: isinstance(v, str) and v in options)
 
 
-def _scene_check() -> _Check:
-    return _Check("a scene name (" + ", ".join(scene_names()) + ")",
+def _scene_check() -> Check:
+    return Check("a scene name (" + ", ".join(scene_names()) + ")",
                   lambda v: isinstance(v, str) and v in scene_names())
 
 
-_scales = _Check("a table of scene name = fraction in (0, 1]",
+_scales = Check("a table of scene name = fraction in (0, 1]",
                  lambda v: isinstance(v, dict) and all(
-                     isinstance(k, str) and _num(0.0, 1.0, lo_open=True).ok(x)
+                     isinstance(k, str) and number(0.0, 1.0, lo_open=True).ok(x)
                      for k, x in v.items()),
                  lambda v: tuple(sorted((k, float(x)) for k, x in v.items())))
-_sets = _Check("an array of \"key.sub=value\" strings", lambda v: isinstance(v, list) and all(
+_sets = Check("an array of \"key.sub=value\" strings", lambda v: isinstance(v, list) and all(
     isinstance(x, str) and "=" in x for x in v), tuple)
-_title = _Check("a string", lambda v: isinstance(v, str))
+_title = Check("a string", lambda v: isinstance(v, str))
 
 
-def _f(default, check, doc):
-    return field(default=default, metadata={"check": check, "doc": doc})
+_f = checked_field  # short, as it heads every declaration below
 
 
 @dataclass(frozen=True)
@@ -94,25 +103,25 @@ class Spec:
                                   "wavy_thin"), _list_of(_scene_check(), "scene names"),
                                  "configs/scenes/NAME.toml or procedural names; straight_real "
                                  "falls back to procedural straight when straight.hair is absent")
-    scale: float = _f(1.0, _num(0.0, 1.0, lo_open=True), "fraction of each scene's strands")
+    scale: float = _f(1.0, number(0.0, 1.0, lo_open=True), "fraction of each scene's strands")
     scales: tuple = _f((), _scales, "per-scene strand fractions, replacing `scale`")
-    width: int = _f(1024, _int(1, 16384), "rendered pixels across")
-    height: int = _f(1024, _int(1, 16384), "rendered pixels down")
-    frame: int = _f(0, _int(0, 16384), "height of the full frame whose centred window is "
+    width: int = _f(1024, integer(1, 16384), "rendered pixels across")
+    height: int = _f(1024, integer(1, 16384), "rendered pixels down")
+    frame: int = _f(0, integer(0, 16384), "height of the full frame whose centred window is "
                     "rendered (pixel footprint as at this size); 0: the image is the whole frame")
-    windows: int = _f(0, _int(0, 1 << 16), "render only this many stratified windows of the "
+    windows: int = _f(0, integer(0, 1 << 16), "render only this many stratified windows of the "
                       "whole width x height frame (one per cell of a grid, jittered from "
                       "`seed`); 0: every pixel")
-    window: int = _f(4, _int(1, 4096), "pixels across a window's counted interior")
-    window_margin: int = _f(2, _int(0, 4096), "pixels rendered around each window but not "
+    window: int = _f(4, integer(1, 4096), "pixels across a window's counted interior")
+    window_margin: int = _f(2, integer(0, 4096), "pixels rendered around each window but not "
                             "counted (FLIP and SSIM filter across the interior's edge)")
-    rates: tuple[int, ...] = _f((1, 2, 3, 4), _list_of(_int(1, 8), "integers in 1..8"),
+    rates: tuple[int, ...] = _f((1, 2, 3, 4), _list_of(integer(1, 8), "integers in 1..8"),
                                 "cone rates N (NxN): table2/3 columns, table4 search, table5/6 "
                                 "the compared rate")
-    sweep: tuple[int, ...] = _f((), _list_of(_int(1, 8), "integers in 1..8", nonempty=False),
+    sweep: tuple[int, ...] = _f((), _list_of(integer(1, 8), "integers in 1..8", nonempty=False),
                                 "table2/3: cone rates searched, lowest first, for the lowest one "
                                 "equivalent to the reference (default 1..max(rates))")
-    ray_rates: tuple[int, ...] = _f((), _list_of(_int(1, 32), "integers in 1..32",
+    ray_rates: tuple[int, ...] = _f((), _list_of(integer(1, 32), "integers in 1..32",
                                                  nonempty=False),
                                     "stochastic rates besides the reference: table2/3 error-vs-"
                                     "time points, table5/6 the compared ray rate (first)")
@@ -126,20 +135,20 @@ class Spec:
                                                       "\"rays5\" / \"analytic\""),
                                    "cone coverage modes: the first makes the table, the others "
                                    "add error-vs-time points")
-    reference_rate: int = _f(16, _int(1, 32), "stochastic reference rate N (NxN; paper 16)")
-    repeats: int = _f(10, _int(1, 1000), "reference frames (seeds seed..seed+repeats-1): time "
+    reference_rate: int = _f(16, integer(1, 32), "stochastic reference rate N (NxN; paper 16)")
+    repeats: int = _f(10, integer(1, 1000), "reference frames (seeds seed..seed+repeats-1): time "
                       "averaged, variation = standard deviation, seed-to-seed RMS")
-    timing_repeats: int = _f(1, _int(1, 1000), "renders averaged per cone time")
-    transfer_repeats: int = _f(7, _int(1, 1000), "table5: host-to-device copies timed (median)")
-    seed: int = _f(0, _int(0, 2**31 - 1), "first stochastic seed")
+    timing_repeats: int = _f(1, integer(1, 1000), "renders averaged per cone time")
+    transfer_repeats: int = _f(7, integer(1, 1000), "table5: host-to-device copies timed (median)")
+    seed: int = _f(0, integer(0, 2**31 - 1), "first stochastic seed")
     equivalence: str = _f("paper", _member(("paper", "strict")),
                           "the rule behind the Equiv. and Speedup columns (all three rules are "
                           "reported): paper: RMS against reference frame 0 <= "
                           "equivalence_threshold; strict: FLIP and RMS no farther from frame 0 "
                           "than the other reference frames")
-    equivalence_threshold: float = _f(1.5, _num(0.0, lo_open=True), "percent RMS of the paper "
+    equivalence_threshold: float = _f(1.5, number(0.0, lo_open=True), "percent RMS of the paper "
                                       "rule")
-    share_tiles: bool = _f(False, _bool, "pad every render of a method to the tile of its "
+    share_tiles: bool = _f(False, BOOL, "pad every render of a method to the tile of its "
                            "highest rate, so that all its rates share compiled passes (far less "
                            "compiling; the padding adds ~1-3 us per padded sample to the lower "
                            "rates' times); false pads only tiles at least 80% full")
@@ -163,7 +172,7 @@ _FIELDS = {f.name: f for f in dataclasses.fields(Spec)}
 _TOP_ONLY = ("table", "presets")
 
 
-def _checked(raw: dict, prefix: str, ctx: _Ctx) -> dict:
+def _checked(raw: dict, prefix: str, ctx: Context) -> dict:
     out = {}
     for k, v in raw.items():
         if k not in _FIELDS or (prefix and k in _TOP_ONLY):
@@ -171,12 +180,12 @@ def _checked(raw: dict, prefix: str, ctx: _Ctx) -> dict:
             raise ctx.unknown(prefix + str(k), str(k), valid + ([] if prefix else ["presets"]))
         try:
             out[k] = _FIELDS[k].metadata["check"](v)
-        except _Bad as e:
+        except BadValue as e:
             raise ctx.error(prefix + k, str(e), v) from None
     return out
 
 
-def _consistent(spec: Spec, ctx: _Ctx, where: str) -> None:
+def _consistent(spec: Spec, ctx: Context, where: str) -> None:
     def bad(key, why):
         raise ctx.error(where + key, why, getattr(spec, key) if not isinstance(
             getattr(spec, key), tuple) else list(getattr(spec, key)))
@@ -209,7 +218,7 @@ def _consistent(spec: Spec, ctx: _Ctx, where: str) -> None:
 
 def spec_from_dict(raw: Any, preset: str | None = None, source: str = "<dict>") -> Spec:
     """Validate a parsed experiment config and apply ``preset`` (None: the top level alone)."""
-    ctx = _Ctx(source)
+    ctx = Context(source)
     if not isinstance(raw, dict):
         raise ctx.error("config", "must be a table")
     if "table" not in raw:
@@ -235,24 +244,18 @@ def spec_from_dict(raw: Any, preset: str | None = None, source: str = "<dict>") 
 
 
 def load_spec(path, preset: str | None = None) -> Spec:
+    """Read and validate an experiment config, applying ``preset`` (None: the top level alone)."""
     path = Path(path)
-    try:
-        with open(path, "rb") as fh:
-            raw = tomllib.load(fh)
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read: {e.strerror or e}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise ConfigError(f"{path}: invalid TOML: {str(e).splitlines()[0]}") from None
-    return spec_from_dict(raw, preset, str(path))
+    return spec_from_dict(read_toml(path), preset, str(path))
 
 
 def reference_markdown() -> str:
     """The experiment-config key table (for the README)."""
     lines = ["| key | default | allowed | meaning |", "|---|---|---|---|"]
     for f in dataclasses.fields(Spec):
-        default = "required" if f.default is None else f"`{_fmt(f.default)}`"
+        default = "required" if f.default is None else f"`{toml_repr(f.default)}`"
         if isinstance(f.default, tuple):
-            default = "`{}`" if f.name == "scales" else f"`{_fmt(list(f.default))}`"
+            default = "`{}`" if f.name == "scales" else f"`{toml_repr(list(f.default))}`"
         lines.append(f"| `{f.name}` | {default} | {f.metadata['check'].doc} | "
                      f"{f.metadata['doc']} |")
     lines.append("| `[presets.NAME]` | — | ci, cpu, paper | tables of the keys above (all but "

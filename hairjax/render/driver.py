@@ -17,7 +17,7 @@ import numpy as np
 from hairjax.bvh import build as bvh_build
 from hairjax.bvh import hybrid, layout, treelets
 from hairjax.camera import camera_from_config
-from hairjax.config import Config, load_hair
+from hairjax.config import Config
 from hairjax.hair import segments_of
 from hairjax.render import at as atmod
 from hairjax.render import compiled as compiled_passes
@@ -26,6 +26,7 @@ from hairjax.render.passes import Lights, shading_pass, transmittance_pass
 from hairjax.render.raytrace import ray_trace_pass
 from hairjax.render.shade import ordered_sum
 from hairjax.render.volume_shadows import prepare_volumes, volume_transmittance_pass
+from hairjax.scene import load_hair
 from hairjax.traverse.prims import Prims
 
 # Bytes of working memory per sample ray in a tile: fragments, AT state and points (~0.3 KB)
