@@ -8,7 +8,7 @@ import pytest
 
 from hairjax import ConfigError, Hair
 from hairjax.config import DEFAULT_LIGHTS, config_from_dict, default_config, load_config
-from hairjax.config.reference import reference_markdown
+from hairjax.config.reference import COMMAND, configs_doc, reference_markdown
 from hairjax.scene import load_hair, subsample_strands
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -260,9 +260,17 @@ def test_shipped_scene_configs_render_with_the_default_tree():
         assert load_config(p).render.bvh == default == "aabb", p.name
 
 
-def test_readme_config_reference_matches_the_dataclasses():
-    readme = (ROOT / "README.md").read_text()
-    assert reference_markdown() in readme, "regenerate with hairjax.config.reference_markdown()"
+def test_readme_points_to_the_generated_config_reference():
+    assert "docs/configs.md" in (ROOT / "README.md").read_text()
+
+
+def test_docs_configs_md_is_generated_from_the_current_schema():
+    doc = (ROOT / "docs" / "configs.md").read_text()
+    assert doc == configs_doc(), f"regenerate with: {COMMAND}"
+    assert COMMAND in doc and reference_markdown() in doc
+    # every key of every table has its row
+    for key in ("`render.rate`", "`scene.file`", "`lights[].intensity`", "`shading.shininess`"):
+        assert f"| {key} |" in doc
 
 
 def _hair(counts, seed=0):

@@ -1,7 +1,7 @@
 """The reference of every render-config key, generated from the schema.
 
-``reference_markdown()`` is the key table the README embeds; ``configs_doc()`` is
-docs/configs.md, which a test keeps current. Regenerate it with::
+``reference_markdown()`` is the key table; ``configs_doc()`` is docs/configs.md (the table and
+the notes it needs), which a test keeps current. Regenerate it with::
 
     python -m hairjax.config.reference > docs/configs.md
 """
@@ -42,6 +42,11 @@ def configs_doc() -> str:
             "A render config is a TOML file (`configs/*.toml`); every key is optional, and "
             "`--set key.sub=value` overrides one on the command line. A bad key or value is one "
             "error line naming the file, the key and the value.\n\n"
+            "`camera` frames the scene's bounding box automatically unless `position` is given; "
+            "views are directions from the target toward the camera in a z-up world (`back` = +y, "
+            "PEER.md's view of straight.hair; `front` = -y, the procedural grooms' face; `side` "
+            "= +x; `top` = +z; or `+x`..`-z`, or 3 numbers). Paths in `scene.file` are relative "
+            "to the config's folder.\n\n"
             + reference_markdown())
 
 
