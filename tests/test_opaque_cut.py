@@ -22,8 +22,8 @@ from hairjax.bvh import build, hybrid, layout
 from hairjax.config import config_from_dict
 from hairjax.hair import Segments
 from hairjax.oracle import all_hits_np
-from hairjax.render import driver, raytrace
-from hairjax.render.driver import fragment_visibility
+from hairjax.render import driver, raytrace, stages
+from hairjax.render.stages import fragment_visibility
 from hairjax.traverse.closest import closest_kernel
 from hairjax.traverse.pool import run_pool
 from hairjax.traverse.prims import Prims
@@ -171,7 +171,7 @@ def test_rendered_opaque_image_is_bit_identical_with_and_without_the_cut(monkeyp
     scene = dataclasses.replace(scene, prims=dataclasses.replace(
         scene.prims, transparency=None, default_transparency=0.0))
     cut = driver.render(cfg, scene)
-    monkeypatch.setattr(driver, "ray_trace_pass",
+    monkeypatch.setattr(stages, "ray_trace_pass",
                         functools.partial(raytrace.ray_trace_pass, opaque_cut=False))
     ref = driver.render(cfg, scene)
     np.testing.assert_array_equal(cut["image"], ref["image"])

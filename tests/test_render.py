@@ -7,7 +7,7 @@ import numpy as np
 
 from hairjax import cli
 from hairjax.config import config_from_dict
-from hairjax.render import driver
+from hairjax.render import driver, stages
 from hairjax.render.output import read_exr
 
 BASE = {
@@ -85,14 +85,14 @@ def test_no_self_shadowing_acne():
 
     c = cfg(bvh="aabb")
     sc = scene("aabb")
-    trace, _ = driver._trace_fn(c, False)
+    trace, _ = stages.trace_fn(c, False)
     ids = np.arange(400)
     rate = c.render.rate
     frags = trace(sc.tree, sc.prims, sc.camera, *pixel_samples(ids % 20, ids // 20, rate),
                   jnp.int32(rate), jnp.int32(0))
     behind = Lights.from_config([LightConfig(kind="point",
                                              position=tuple(float(v) for v in sc.camera.position))])
-    trans, _ = driver._transmittance(sc.tree, sc.prims, behind, frags, threshold=0.05,
+    trans, _ = stages.transmit(sc.tree, sc.prims, behind, frags, threshold=0.05,
                                      lanes=128, refill_every=4)
     first = np.asarray(trans)[:, 0, 0, 0]
     hit = np.asarray(frags["frag_prim"])[:, 0] >= 0

@@ -16,7 +16,7 @@ import pytest
 
 from hairjax.camera import pixel_samples
 from hairjax.config import config_from_dict
-from hairjax.render import driver
+from hairjax.render import driver, stages, tiles
 
 BASE = {
     "name": "skip",
@@ -47,20 +47,20 @@ def passes(c, s, min_weight):
     """(rgb [P, 3], alpha [P], shadow rays cast, samples with a fragment) of the whole image
     in one tile."""
     r = c.render
-    trace, _ = driver._trace_fn(c, plain=False)
+    trace, _ = stages.trace_fn(c, plain=False)
     total = c.image.width * c.image.height
     ids = np.arange(total)
     frags = trace(s.tree, s.prims, s.camera, *pixel_samples(ids % c.image.width,
                                                             ids // c.image.width, r.rate),
                   jnp.int32(r.rate), jnp.int32(r.seed))
-    trans, counts = driver._transmittance(
+    trans, counts = stages.transmit(
         s.tree, s.prims, s.lights, frags, threshold=r.shadow_threshold, lanes=r.lanes,
         refill_every=r.refill_every, min_weight=min_weight)
-    rgb, alpha = driver._shade(s.prims, s.lights, frags, trans,
+    rgb, alpha = stages.shade(s.prims, s.lights, frags, trans,
                                jnp.asarray(c.image.background, jnp.float32),
                                shading=c.shading)
     spp = r.rate * r.rate
-    rgb, alpha = (driver.pixel_mean(np.asarray(x).reshape((total, spp) + x.shape[1:]))
+    rgb, alpha = (tiles.pixel_mean(np.asarray(x).reshape((total, spp) + x.shape[1:]))
                   for x in (rgb, alpha))
     hit = int((np.asarray(frags["frag_prim"])[:, 0] >= 0).sum())
     return rgb, alpha, int(counts[2]), hit

@@ -28,7 +28,7 @@ from hairjax.experiments.cache import RenderCache, environment, render_key
 from hairjax.experiments.metrics import rms_percent
 from hairjax.experiments.spec import PAPER_ROWS, SCENE_DIR, Spec
 from hairjax.experiments.windows import Windows, sample_windows
-from hairjax.render import driver
+from hairjax.render import driver, tiles
 from hairjax.scene import load_hair
 
 __all__ = ["Render", "Runner", "error_parts", "rms_percent"]
@@ -214,7 +214,7 @@ class Runner:
             probe = self.config(scene, s.bvh[0], method, top, tile_samples=0)
             ppf = probe.render.shading_points if method == "cone" else 1
             self._top_tiles[(scene, method)] = min(self.rendered_pixels * top * top,
-                                                   driver.budget_samples(probe, ppf))
+                                                   tiles.budget_samples(probe, ppf))
         cap = self._top_tiles[(scene, method)]
         own = min(self.rendered_pixels * rate * rate, cap)
         return cap if s.share_tiles or own >= (1.0 - PAD_LIMIT) * cap else 0

@@ -1,7 +1,10 @@
-"""Render a config: prepare the scene once, then trace -> transmittance -> shade, tile by tile.
+"""Render a config: trace -> transmittance -> shade, tile by tile, on every device.
 
-Every tile has the same number of pixels (the last one is padded), so each pass is compiled once,
-ahead of time, and the compile time is reported apart from the render time (``timings.compile``).
+:func:`render` is the entry point. The scene comes from :func:`~hairjax.render.prepare.prepare`
+(built here when not given), the tile sizes and sample layout from :mod:`hairjax.render.tiles`,
+the three per-tile stages from :mod:`hairjax.render.stages`. Every tile has the same shape, so
+each stage is compiled once, ahead of time (``hairjax.render.compiled``), and the compile time
+is reported apart from the render time (``timings.compile``).
 """
 
 from __future__ import annotations
@@ -14,265 +17,22 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hairjax.bvh import build as bvh_build
-from hairjax.bvh import hybrid, layout, treelets
-from hairjax.camera import camera_from_config
 from hairjax.config import Config
-from hairjax.hair import segments_of
-from hairjax.render import at as atmod
 from hairjax.render import compiled as compiled_passes
-from hairjax.render.mask import MASK_POINTS
-from hairjax.render.passes import Lights, shading_pass, transmittance_pass
-from hairjax.render.raytrace import ray_trace_pass
-from hairjax.render.shade import ordered_sum
-from hairjax.render.volume_shadows import prepare_volumes, volume_transmittance_pass
-from hairjax.scene import load_hair
-from hairjax.traverse.prims import Prims
+from hairjax.render import stages
+from hairjax.render.prepare import Scene, prepare
+from hairjax.render.tiles import (
+    pixel_mean,
+    pixel_rows,
+    sample_ids,
+    tile_order,
+    tile_pixels,
+    tile_samples,
+)
+from hairjax.render.volume_shadows import prepare_volumes
 
-# Bytes of working memory per sample ray in a tile: fragments, AT state and points (~0.3 KB)
-# plus, per fragment point and light, a shadow ray's queue entry and lane state (~0.1 KB each).
-BYTES_PER_SAMPLE_BASE = 320
-BYTES_PER_SHADOW_RAY = 96
-MAX_TILE_SAMPLES = 1 << 18
-
-
-@dataclasses.dataclass(frozen=True)
-class Scene:
-    """Everything a render needs, on the device; built once per config by ``prepare``."""
-
-    prims: Prims
-    tree: layout.Threaded
-    camera: object
-    lights: Lights
-    num_strands: int
-    bvh: dict  # stats and build seconds
-
-
-def build_tree(segments, variant: str, rounds: int, obb_factor: float, eye=None,
-               obb_storage: str = "derived", prims: Prims | None = None):
-    """(Threaded tree, stats dict) for ``variant`` "aabb" or "hybrid"; ``eye`` orders each
-    node's children near-first for a camera at that point (``layout.near_first``).
-
-    ``obb_storage`` ("derived" or "matrix", ``hybrid.STORAGES``): a "derived" tree references
-    the segment arrays; pass the render's ``prims`` so that it shares their buffers."""
-    lo, hi = segments.bounds()
-    times = {}
-    t0 = time.perf_counter()
-    bvh = bvh_build.build(lo, hi, segments.centroids(), rounds=rounds)
-    jax.block_until_ready(bvh)
-    times["build"] = time.perf_counter() - t0
-    obb = None
-    if variant == "hybrid":
-        t0 = time.perf_counter()
-        src = segments if prims is None else prims
-        obb = hybrid.hybrid_leaves(bvh.perm, src.p0, src.p1, src.radius, factor=obb_factor,
-                                   storage=obb_storage)
-        jax.block_until_ready(obb)
-        times["obb"] = time.perf_counter() - t0
-    tree = layout.thread(bvh, obb, eye)
-    nbytes = tree.nbytes()
-    stats = {
-        "variant": variant,
-        "obb_storage": tree.storage,
-        "nodes": tree.num_nodes,
-        "leaves": bvh.num_prims,
-        "obb_leaves": 0 if obb is None else obb.count,
-        "bytes": int(sum(nbytes.values())),
-        "array_bytes": nbytes,
-        "sah": float(treelets.sah_cost(bvh.children, bvh.lo, bvh.hi)),
-        "build_seconds": times,
-    }
-    return tree, stats
-
-
-def prepare(cfg: Config) -> Scene:
-    hair = load_hair(cfg.scene)
-    segments = segments_of(hair, cfg.scene.radius_factor)
-    lo, hi = segments.bounds()
-    cam = camera_from_config(cfg.camera, cfg.image.width, cfg.image.height, lo.min(0), hi.max(0))
-    prims = Prims.from_segments(segments)
-    tree, stats = build_tree(segments, cfg.render.bvh, cfg.render.trbvh_rounds,
-                             cfg.render.obb_factor, eye=cam.position,
-                             obb_storage=cfg.render.obb_storage, prims=prims)
-    return Scene(
-        prims=prims,
-        tree=tree,
-        camera=cam,
-        lights=Lights.from_config(cfg.lights),
-        num_strands=hair.num_strands,
-        bvh=stats,
-    )
-
-
-TILE_ALIGN = 64
-
-
-def budget_samples(cfg: Config, points_per_fragment: int, devices: int = 1) -> int:
-    """Samples a tile may hold under ``render.memory_budget_mb`` (all devices together)."""
-    per_sample = BYTES_PER_SAMPLE_BASE + (
-        cfg.render.fragments * points_per_fragment * len(cfg.lights) * BYTES_PER_SHADOW_RAY
-    )
-    if cfg.render.method == "cone" and cfg.render.composite == "mask":
-        per_sample += 8 * MASK_POINTS  # the mask walk's per-point transmittances and masks
-    budget = cfg.render.memory_budget_mb * (1 << 20)
-    return max(1, min(MAX_TILE_SAMPLES, budget // per_sample)) * devices
-
-
-def tile_pixels(cfg: Config, samples_per_pixel: int, points_per_fragment: int,
-                devices: int = 1, balance: bool = True, total: int | None = None) -> int:
-    """Pixels per tile: the config's, or from the memory budget (and ``render.tile_samples``,
-    when set: whole pixels that fit in it, rounded down); a multiple of TILE_ALIGN.
-
-    From the budget, the image is split into as few tiles as the budget allows, and those are
-    made equal: the last tile is padded with pixels rendered twice, and "as many pixels as fit"
-    could leave it nearly all padding (256x256 at 3x3 on two devices: 58,368-pixel tiles, so
-    two tiles for 65,536 pixels did the work of 116,736, and the cone's 3x3 took as long as its
-    4x4); balanced, it is two tiles of 32,768. ``balance=False`` gives the unbalanced size.
-
-    Why the rounding: XLA:CPU compiles a loop's vector body and its scalar remainder
-    separately, and they may round differently in the last bit; with every tile a multiple of
-    the vector width each pixel takes the same path whatever the tile size, so images are
-    bit-identical across tile sizes. ``total``: the pixels rendered (default the whole image).
-    """
-    align = TILE_ALIGN * devices
-    if cfg.render.tile_pixels:
-        return -(-cfg.render.tile_pixels // align) * align
-    samples = budget_samples(cfg, points_per_fragment, devices)
-    total = cfg.image.width * cfg.image.height if total is None else total
-    up = lambda n: -(-n // align) * align
-    if cfg.render.tile_samples:  # rounded down: the pixels' samples must fit in the tile
-        fit = min(samples, cfg.render.tile_samples) // samples_per_pixel
-        pixels = min(up(total), max(align, fit // align * align))
-    else:
-        pixels = up(max(1, min(total, samples // samples_per_pixel)))
-    if balance:  # as many tiles as at that size, made equal (never more tiles, nor larger)
-        tiles = -(-total // pixels)
-        pixels = up(-(-total // tiles))
-    return int(pixels)
-
-
-def tile_order(start: int, per_tile: int, total: int, devices: int):
-    """(pixel ids [per_tile], real [per_tile] bool) of the tile that starts at pixel ``start``.
-
-    The last tile is padded with real pixels from the image's start (``real`` False: rendered
-    twice, kept once). Dealt round-robin to the devices: ``shard_map`` gives each device a
-    contiguous block of the tile, and a block of whole rows would give one device the hair's
-    dense middle and another the sparse top (straight.hair, cone 2x2 at 256x256 on 2 devices:
-    two tiles of 32,768 pixels traced in 10.6 s against 6.7 s for one tile of 65,536). Dealt
-    out, each device sees every ``devices``-th pixel of the tile, the same mix of dense and
-    sparse. Each pixel's work does not depend on its device, so the image does not either.
-    """
-    base = np.arange(start, start + per_tile)
-    if devices > 1:  # per_tile is a multiple of TILE_ALIGN * devices
-        base = base.reshape(-1, devices).T.reshape(-1)
-    return base % total, base < total
-
-
-def tile_samples(cfg: Config, per_tile: int, samples_per_pixel: int, points_per_fragment: int,
-                 devices: int = 1) -> int:
-    """Samples a tile holds: its pixels x rate^2, or ``render.tile_samples`` (within the memory
-    budget) when that is more; rounded up to a multiple of TILE_ALIGN x ``devices``
-    (``tile_pixels``'s reason). Renders with the same value share compiled passes."""
-    align = TILE_ALIGN * devices
-    want = min(cfg.render.tile_samples, budget_samples(cfg, points_per_fragment, devices))
-    return -(-max(per_tile * samples_per_pixel, want) // align) * align
-
-
-def sample_ids(ids, samples_per_pixel: int, capacity: int, devices: int):
-    """(pixel id [capacity], sub-pixel index [capacity]) of a tile's samples; padding has pixel
-    id -1.
-
-    Pixel-major within each device's block of ``tile_order``'s ids, so ``shard_map`` gives every
-    device whole pixels, and each block's padding comes after its real samples (the trace
-    passes trace the leading real ones only).
-    """
-    spp = samples_per_pixel
-    blocks = np.asarray(ids).reshape(devices, -1)
-    per = blocks.shape[1] * spp
-    pix = np.full((devices, capacity // devices), -1, np.int64)
-    sub = np.zeros((devices, capacity // devices), np.int32)
-    pix[:, :per] = np.repeat(blocks, spp, axis=1)
-    sub[:, :per] = np.tile(np.arange(spp, dtype=np.int32), blocks.shape[1])
-    return pix.reshape(-1), sub.reshape(-1)
-
-
-def pixel_rows(x, samples_per_pixel: int, devices: int, pixels: int):
-    """[pixels, spp, ...] of per-sample rows [capacity, ...] laid out by ``sample_ids`` (in the
-    tile's pixel order): the padding dropped."""
-    x = np.asarray(x)
-    per = pixels // devices * samples_per_pixel
-    x = x.reshape((devices, -1) + x.shape[1:])[:, :per]
-    return x.reshape((pixels, samples_per_pixel) + x.shape[2:])
-
-
-def fragment_visibility(frags):
-    """[S, K] visibility in front of each fragment: the coverage mask's (``frag_vis``, composite
-    "mask") or the AT curve's at the fragment's depth."""
-    if "frag_vis" in frags:
-        return frags["frag_vis"]
-    return jax.vmap(jax.vmap(atmod.at_visibility, in_axes=(None, 0)))(frags["at"], frags["frag_t"])
-
-
-def shadow_points(frags, min_weight):
-    """Points [S, K, Q] that need shadow rays: real ones whose fragment adds more than
-    ``min_weight`` to its pixel (coverage x (1 - transparency) x the visibility in front,
-    ``fragment_visibility``).
-
-    Why this is exact at 0: shading multiplies a fragment's colour by exactly that product, so a
-    hidden fragment (behind an opaque one, where the visibility is exactly 0) contributes 0
-    whatever its transmittance; its shadow rays were pure cost (most of them for opaque hair).
-    Above 0 the image changes by at most ``min_weight`` x colour per skipped fragment.
-    ``min_weight=None`` keeps every real point (the paper's: the reference in tests).
-    """
-    if min_weight is None:
-        return frags["point_ok"]
-    vis = fragment_visibility(frags)
-    adds = frags["frag_weight"] * vis  # [S, K]
-    return frags["point_ok"] & (adds > min_weight)[:, :, None]
-
-
-@functools.partial(jax.jit, static_argnames=("threshold", "lanes", "refill_every",
-                                             "min_weight"))
-def _transmittance(tree, prims, lights, frags, *, threshold, lanes, refill_every, min_weight=0.0):
-    return transmittance_pass(tree, prims, lights, frags["points"], jnp.maximum(
-        frags["frag_prim"], 0), shadow_points(frags, min_weight), threshold=threshold,
-        lanes=lanes, refill_every=refill_every)
-
-
-@jax.jit
-def _volume_transmittance(volumes, prims, lights, frags):
-    """shadows = "volume": the shadow-map lookup in place of the shadow rays (same outputs)."""
-    del lights  # the light frames are in the maps
-    return volume_transmittance_pass(volumes, prims, frags["points"], jnp.maximum(
-        frags["frag_prim"], 0), frags["point_ok"])
-
-
-@functools.partial(jax.jit, static_argnames=("shading",))
-def _shade(prims, lights, frags, trans, background, *, shading):
-    """Per-sample colour [S, 3] and alpha [S]: the pixel means are taken on the host
-    (``pixel_mean``), so that the pass does not depend on the rate."""
-    return shading_pass(prims, lights, shading, frags["dirs"], jnp.maximum(
-        frags["frag_prim"], 0), frags["frag_weight"], frags["frag_t"], frags["at"],
-        frags["points"], frags["point_ok"], trans, background, frags.get("frag_vis"))
-
-
-def pixel_mean(rows):
-    """[P, ...] mean of per-pixel sample rows [P, spp, ...] (``pixel_rows``), summed in
-    ``ordered_sum``'s fixed order: the same bits whatever the tile."""
-    spp = rows.shape[1]
-    return ordered_sum(rows, axis=1, xp=np) / np.float32(spp)
-
-
-def _trace_fn(cfg: Config, plain: bool):
-    r = cfg.render
-    if r.method == "ray":
-        return functools.partial(
-            ray_trace_pass, k=r.fragments, at_nodes=r.at_nodes, cutoff=r.cutoff,
-            factor=r.cutoff_factor, lanes=r.lanes, refill_every=r.refill_every, plain=plain,
-        ), 1
-    from hairjax.render.conetrace import cone_trace_fn  # the cone tracer (issue 5)
-
-    return cone_trace_fn(cfg, plain), r.shading_points
+# prepare and Scene are part of the entry point: prepare once, render many configs of it.
+__all__ = ["Scene", "compile_stats", "prepare", "render"]
 
 
 def _spread(trace, transmit, shade, devices):
@@ -339,7 +99,7 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
         t_prepare = time.perf_counter() - t_start
     r = cfg.render
     spp = r.rate * r.rate
-    trace, points_per_fragment = _trace_fn(cfg, plain)
+    trace, points_per_fragment = stages.trace_fn(cfg, plain)
     width, height = cfg.image.width, cfg.image.height
     frame_ids = None if pixels is None else np.asarray(pixels, np.int64).reshape(-1)
     if frame_ids is not None and (frame_ids.size == 0 or frame_ids.min() < 0
@@ -352,17 +112,17 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
     capacity = tile_samples(cfg, per_tile, spp, points_per_fragment, len(devices))
     starts = list(range(0, total, per_tile))
     background = jnp.asarray(cfg.image.background, jnp.float32)
-    transmit = functools.partial(_transmittance, threshold=r.shadow_threshold, lanes=r.lanes,
+    transmit = functools.partial(stages.transmit, threshold=r.shadow_threshold, lanes=r.lanes,
                                  refill_every=r.refill_every, min_weight=r.shadow_min_weight)
     # The transmittance pass's first input: the BVH for shadow rays, or the shadow maps, built
     # here once per render (not per tile); their build counts as transmittance time.
     shadow_src, vol_times = scene.tree, {"compile": 0.0, "build": 0.0}
     if r.shadows == "volume":
-        transmit = _volume_transmittance
+        transmit = stages.volume_transmit
         shadow_src, vol_times = prepare_volumes(scene.prims, scene.lights, r.shadow_grid)
     # the pass cache lowers the transmittance pass on ``scene.tree``: hand it the source instead
     lowered_scene = dataclasses.replace(scene, tree=shadow_src)
-    shade = functools.partial(_shade, shading=cfg.shading)
+    shade = functools.partial(stages.shade, shading=cfg.shading)
     keys = tuple(compiled_passes.pass_key(f) for f in (trace, transmit, shade))
     trace, transmit, shade = _spread(trace, transmit, shade, devices)
 

@@ -23,7 +23,7 @@ def ray_trace_pass(tree, prims, cam, px, py, sub, rate, seed, *, k, at_nodes, cu
     """Fragments of the jittered ray samples ``px, py, sub`` [S] (``camera.sample_rays``).
 
     ``rate`` is an input, not code: one compiled pass serves every rate at the same S. Samples
-    with ``px < 0`` are padding, after the real ones (``driver.tile_samples``): never traced,
+    with ``px < 0`` are padding, after the real ones (``tiles.tile_samples``): never traced,
     their rows are those of a ray that hit nothing. ``hit_buffer``, ``opaque_cut``,
     ``visits_per_step``: see ``closest_kernel`` (speed knobs that leave the image as it is; 0,
     False and 1 are the references the tests compare them with).

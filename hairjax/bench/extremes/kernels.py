@@ -18,7 +18,7 @@ from hairjax.bvh import hybrid, layout
 from hairjax.bvh.treelets import sah_cost
 from hairjax.geometry.obb import obb_frame, segment_length
 from hairjax.hair import Segments
-from hairjax.render import driver
+from hairjax.render import prepare
 from hairjax.traverse.anyhit import shadow_kernel
 from hairjax.traverse.closest import FAR, closest_kernel
 from hairjax.traverse.pool import run_pool
@@ -120,15 +120,15 @@ def tree_of(name, variant):
     return layout.thread(bvh, obb)
 
 
-_EYE = "eye" in inspect.signature(driver.build_tree).parameters
+_EYE = "eye" in inspect.signature(prepare.build_tree).parameters
 
 
 @functools.cache
 def render_tree(name):
-    """The tree as the renderer builds it (driver.build_tree, AABB, near-first for the eye)."""
+    """The tree as the renderer builds it (prepare.build_tree, AABB, near-first for the eye)."""
     g = geo_of(name)
     kw = {"eye": g.cam[0]} if _EYE else {}
-    return driver.build_tree(segments_of_geo(g), "aabb", CASE[name].rounds, 15.0, **kw)
+    return prepare.build_tree(segments_of_geo(g), "aabb", CASE[name].rounds, 15.0, **kw)
 
 
 @functools.cache

@@ -11,7 +11,7 @@ from hairjax.bench.extremes.geo import BACKGROUND, IMAGE, LANES, RATE, ROUNDS, K
 from hairjax.bench.extremes.kernels import geo_of, prims_of, render_tree, segments_of_geo
 from hairjax.camera import camera_from_config
 from hairjax.config import config_from_dict
-from hairjax.render import driver
+from hairjax.render import driver, prepare
 from hairjax.render.passes import Lights
 
 
@@ -39,7 +39,7 @@ def render_case(name, method="ray", tile_pixels=0, fov=None, cutoff="exact"):
     tree, stats = render_tree(name)
     lo, hi = segments_of_geo(g).bounds()
     cam = camera_from_config(cfg.camera, cfg.image.width, cfg.image.height, lo.min(0), hi.max(0))
-    scene = driver.Scene(prims=prims_of(name), tree=tree, camera=cam,
+    scene = prepare.Scene(prims=prims_of(name), tree=tree, camera=cam,
                          lights=Lights.from_config(cfg.lights),
                          num_strands=int(np.unique(g.strand).size), bvh=stats)
     return driver.render(cfg, scene)

@@ -1,0 +1,82 @@
+"""The per-tile stages the driver compiles: the trace pass a config selects, with its static
+capacities bound, and the transmittance and shading stages that consume its fragments.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from hairjax.config import Config
+from hairjax.render import at as atmod
+from hairjax.render.passes import shading_pass, transmittance_pass
+from hairjax.render.raytrace import ray_trace_pass
+from hairjax.render.volume_shadows import volume_transmittance_pass
+
+__all__ = ["fragment_visibility", "shade", "shadow_points", "trace_fn", "transmit",
+           "volume_transmit"]
+
+
+def fragment_visibility(frags):
+    """[S, K] visibility in front of each fragment: the coverage mask's (``frag_vis``, composite
+    "mask") or the AT curve's at the fragment's depth."""
+    if "frag_vis" in frags:
+        return frags["frag_vis"]
+    return jax.vmap(jax.vmap(atmod.at_visibility, in_axes=(None, 0)))(frags["at"], frags["frag_t"])
+
+
+def shadow_points(frags, min_weight):
+    """Points [S, K, Q] that need shadow rays: real ones whose fragment adds more than
+    ``min_weight`` to its pixel (coverage x (1 - transparency) x the visibility in front,
+    ``fragment_visibility``).
+
+    Why this is exact at 0: shading multiplies a fragment's colour by exactly that product, so a
+    hidden fragment (behind an opaque one, where the visibility is exactly 0) contributes 0
+    whatever its transmittance; its shadow rays were pure cost (most of them for opaque hair).
+    Above 0 the image changes by at most ``min_weight`` x colour per skipped fragment.
+    ``min_weight=None`` keeps every real point (the paper's: the reference in tests).
+    """
+    if min_weight is None:
+        return frags["point_ok"]
+    vis = fragment_visibility(frags)
+    adds = frags["frag_weight"] * vis  # [S, K]
+    return frags["point_ok"] & (adds > min_weight)[:, :, None]
+
+
+@functools.partial(jax.jit, static_argnames=("threshold", "lanes", "refill_every",
+                                             "min_weight"))
+def transmit(tree, prims, lights, frags, *, threshold, lanes, refill_every, min_weight=0.0):
+    return transmittance_pass(tree, prims, lights, frags["points"], jnp.maximum(
+        frags["frag_prim"], 0), shadow_points(frags, min_weight), threshold=threshold,
+        lanes=lanes, refill_every=refill_every)
+
+
+@jax.jit
+def volume_transmit(volumes, prims, lights, frags):
+    """shadows = "volume": the shadow-map lookup in place of the shadow rays (same outputs)."""
+    del lights  # the light frames are in the maps
+    return volume_transmittance_pass(volumes, prims, frags["points"], jnp.maximum(
+        frags["frag_prim"], 0), frags["point_ok"])
+
+
+@functools.partial(jax.jit, static_argnames=("shading",))
+def shade(prims, lights, frags, trans, background, *, shading):
+    """Per-sample colour [S, 3] and alpha [S]: the pixel means are taken on the host
+    (``pixel_mean``), so that the pass does not depend on the rate."""
+    return shading_pass(prims, lights, shading, frags["dirs"], jnp.maximum(
+        frags["frag_prim"], 0), frags["frag_weight"], frags["frag_t"], frags["at"],
+        frags["points"], frags["point_ok"], trans, background, frags.get("frag_vis"))
+
+
+def trace_fn(cfg: Config, plain: bool):
+    r = cfg.render
+    if r.method == "ray":
+        return functools.partial(
+            ray_trace_pass, k=r.fragments, at_nodes=r.at_nodes, cutoff=r.cutoff,
+            factor=r.cutoff_factor, lanes=r.lanes, refill_every=r.refill_every, plain=plain,
+        ), 1
+    from hairjax.render.conetrace import cone_trace_fn
+
+    return cone_trace_fn(cfg, plain), r.shading_points
