@@ -18,6 +18,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from hairjax import runtime
 from hairjax.errors import ConfigError, HairjaxError
 
 __all__ = ["COMMANDS", "Command", "main"]
@@ -156,7 +157,6 @@ def _configure_bvh(p: argparse.ArgumentParser) -> None:
 
 
 def _run_bvh(args: argparse.Namespace) -> int:
-    from hairjax.errors import ConfigError
 
     if args.variant is not None and args.variant not in _BVH_VARIANTS:
         raise ConfigError(f"--variant {args.variant!r}: must be one of {', '.join(_BVH_VARIANTS)}")
@@ -251,7 +251,8 @@ def _configure_experiment(p: argparse.ArgumentParser) -> None:
                    help="the config's [presets.NAME]: ci, cpu (default) or paper")
     p.add_argument("--out", help="results folder (default: experiments/results/PRESET)")
     p.add_argument("--cache", metavar="DIR", help="render cache (default: "
-                   "$HAIRJAX_EXPERIMENT_CACHE or ~/.cache/hairjax/experiments)")
+                   "$HAIRJAX_EXPERIMENT_CACHE, else $XDG_CACHE_HOME/hairjax/experiments or "
+                   "~/.cache/hairjax/experiments)")
     p.add_argument("--rerender", action="store_true",
                    help="render everything again, replacing what the cache holds")
     p.add_argument("--figures", action="store_true",
@@ -264,7 +265,6 @@ def _configure_experiment(p: argparse.ArgumentParser) -> None:
 
 
 def _run_experiment(args: argparse.Namespace) -> int:
-    from hairjax.errors import ConfigError
     from hairjax.experiments.experiment import default_out_dir, run_experiment
 
     if not args.configs and not args.figures_only:
@@ -310,70 +310,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _enable_compilation_cache() -> None:
-    """Keep XLA executables between runs (``~/.cache/hairjax/xla-lru``; HAIRJAX_XLA_CACHE=off
-    disables it): most of a first small render is compilation, the same on every run."""
-    import os
-
-    # "xla-lru": jax's size-bounded cache keeps an access-time file beside each entry and fails
-    # (a warning per compile) on a folder written without them, as our unbounded "xla" was.
-    where = os.environ.get("HAIRJAX_XLA_CACHE",
-                           str(Path.home() / ".cache" / "hairjax" / "xla-lru"))
-    if where.lower() in ("off", "0", "no", ""):
-        return
-    limit = cache_limit_bytes()  # a bad value fails before anything is configured
-    import jax
-
-    jax.config.update("jax_compilation_cache_dir", where)
-    # Keep every executable, however quick to compile: the BVH build and scene set-up run ~45
-    # small ones (eager ops on the scene's shapes), each under 0.5 s, which a warm run would
-    # otherwise compile again (default config, warm: prepare 1.5 s CPU instead of 3.1 s; its
-    # cache entries take 1.1 MB instead of 0.85 MB).
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    # Bounded, least recently used entries evicted first: a cache that keeps every executable
-    # otherwise grows with every config and jax version tried (118 MB after one session's work).
-    jax.config.update("jax_compilation_cache_max_size", limit)
-
-
-CACHE_LIMIT_MB = 1024
-
-
-def cache_limit_bytes() -> int:
-    """The persistent cache's size limit: HAIRJAX_XLA_CACHE_MB (MiB, -1 = no limit), default
-    ``CACHE_LIMIT_MB``; ConfigError naming the variable for anything but an integer >= -1."""
-    import os
-
-    raw = os.environ.get("HAIRJAX_XLA_CACHE_MB", str(CACHE_LIMIT_MB))
-    try:
-        mb = int(raw)
-    except ValueError:
-        mb = -2
-    if mb < -1:
-        raise ConfigError(f"HAIRJAX_XLA_CACHE_MB = {raw!r}: must be an integer number of MiB "
-                          "(-1 = no limit)")
-    return -1 if mb == -1 else mb << 20
-
-
-def _one_device_per_core() -> None:
-    """Ask XLA for one host device per CPU core before jax starts (the renderer splits each
-    tile over the devices; one XLA:CPU computation of its kind runs on one core). A user's own
-    XLA_FLAGS device count, or HAIRJAX_DEVICES, wins; it has no effect once jax is running."""
-    import os
-
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_force_host_platform_device_count" in flags or "jax" in sys.modules:
-        return
-    count = os.environ.get("HAIRJAX_DEVICES") or str(os.cpu_count() or 1)
-    os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={count}".strip()
-
-
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand; return its exit code (argparse's own usage errors exit 2 too)."""
     args = build_parser().parse_args(argv)
     try:
         if args.command in ("bvh", "render", "experiment"):
-            _one_device_per_core()
-            _enable_compilation_cache()
+            runtime.one_device_per_core()
+            runtime.enable_compilation_cache()
         return COMMANDS[args.command].run(args)
     except HairjaxError as e:
         print(f"hairjax: error: {str(e).splitlines()[0] if str(e) else type(e).__name__}",

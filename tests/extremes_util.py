@@ -4,14 +4,14 @@ marks, one failure listing a check's problems, and the CLI's persistent XLA cach
 import jax
 import pytest
 
-from hairjax.cli import _enable_compilation_cache
+from hairjax.runtime import enable_compilation_cache
 
 
 def _xla_cache():
-    """The CLI's persistent XLA cache (``~/.cache/hairjax/xla-lru``, HAIRJAX_XLA_CACHE=off: none):
+    """The CLI's persistent XLA cache (``runtime.xla_cache_dir``, HAIRJAX_XLA_CACHE=off: none):
     the cases' kernels and renders compile once across runs of the suite."""
     if not jax.config.jax_compilation_cache_dir:
-        _enable_compilation_cache()
+        enable_compilation_cache()
 
 
 _xla_cache()

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hairjax import cli
+from hairjax import cli, runtime
 from hairjax.errors import ConfigError
 from hairjax.hair import Hair
 
@@ -173,15 +173,15 @@ def test_installed_console_script(tmp_path):
 
 def test_persistent_cache_limit_from_the_environment(monkeypatch, capsys):
     monkeypatch.delenv("HAIRJAX_XLA_CACHE_MB", raising=False)
-    assert cli.cache_limit_bytes() == cli.CACHE_LIMIT_MB << 20
+    assert runtime.cache_limit_bytes() == runtime.CACHE_LIMIT_MB << 20
     monkeypatch.setenv("HAIRJAX_XLA_CACHE_MB", "64")
-    assert cli.cache_limit_bytes() == 64 << 20
+    assert runtime.cache_limit_bytes() == 64 << 20
     monkeypatch.setenv("HAIRJAX_XLA_CACHE_MB", "-1")
-    assert cli.cache_limit_bytes() == -1
+    assert runtime.cache_limit_bytes() == -1
     for bad in ("lots", "-5", "1.5"):
         monkeypatch.setenv("HAIRJAX_XLA_CACHE_MB", bad)
         with pytest.raises(ConfigError, match="HAIRJAX_XLA_CACHE_MB"):
-            cli.cache_limit_bytes()
+            runtime.cache_limit_bytes()
     # the CLI: one line, exit 2, before any work
     monkeypatch.setenv("HAIRJAX_XLA_CACHE", "/nonexistent/never-created")
     assert cli.main(["render", "configs/default.toml"]) == 2

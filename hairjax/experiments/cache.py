@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hairjax.paths import cache_dir
 from hairjax.render.output import write_outputs
 
 __all__ = ["RenderCache", "code_fingerprint", "default_cache_dir", "environment", "render_key"]
@@ -89,8 +90,9 @@ def render_key(cfg, frame: int, pixels=None) -> str:
 
 
 def default_cache_dir() -> Path:
-    env = os.environ.get("HAIRJAX_EXPERIMENT_CACHE")
-    return Path(env).expanduser() if env else Path.home() / ".cache" / "hairjax" / "experiments"
+    """``$HAIRJAX_EXPERIMENT_CACHE``, else ``experiments`` under the user's cache home
+    (``hairjax.paths.cache_dir``)."""
+    return cache_dir("experiments", "HAIRJAX_EXPERIMENT_CACHE")
 
 
 class RenderCache:
