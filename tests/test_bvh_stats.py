@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from hairjax import cli
-from hairjax.bvh import build, stats
+from hairjax.bvh import build, stats, timed
 from hairjax.errors import ConfigError, StatusError
 from hairjax.hair import segments_of
 from hairjax.scenes import make_scene
@@ -72,7 +72,7 @@ def test_build_seconds_per_pass(both):
 def test_timed_build_equals_build(segs):
     lo, hi = segs.bounds()
     c = segs.centroids()
-    res = build.build_timed(lo, hi, c, rounds=2, repeat=1)
+    res = timed.build_timed(lo, hi, c, rounds=2, repeat=1)
     assert set(res.seconds) == {"first"} and set(res.threaded) == {"aabb"} and res.obb is None
     ref = build.build(lo, hi, c, rounds=2)
     for f in ("children", "parent", "lo", "hi", "size", "perm"):
@@ -93,9 +93,9 @@ def test_bad_variants_and_arguments(segs):
         stats.build_scene_bvh(segs, "obb")
     lo, hi = segs.bounds()
     with pytest.raises(StatusError, match="prims"):
-        build.build_timed(lo, hi, segs.centroids(), variants=("hybrid",))
+        timed.build_timed(lo, hi, segs.centroids(), variants=("hybrid",))
     with pytest.raises(StatusError, match="repeat"):
-        build.build_timed(lo, hi, segs.centroids(), repeat=0)
+        timed.build_timed(lo, hi, segs.centroids(), repeat=0)
 
 
 def run(capsys, *argv):

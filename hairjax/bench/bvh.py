@@ -8,7 +8,7 @@ skipped, and said so, when absent) and the procedural grooms (``hairjax.scenes``
 file and all six grooms at scale 1; ``--quick``: the file and straight + curly at scale 0.1.
 ``--scale`` applies to the procedural grooms only.
 
-Each scene is built ``N + 1`` times (``hairjax.bvh.build.build_timed``, both variants over one
+Each scene is built ``N + 1`` times (``hairjax.bvh.timed.build_timed``, both variants over one
 shared tree): the first run includes jit compilation, the other N give the steady-state median
 of every pass. Compile time is first minus steady. The issue's targets are printed beside the
 numbers, never asserted (this is a benchmark, not a test): straight.hair's whole build

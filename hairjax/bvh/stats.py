@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 
 from hairjax.bvh import build, hybrid, layout, treelets
+from hairjax.bvh.timed import build_timed
 from hairjax.errors import ConfigError
 
 __all__ = ["VARIANTS", "build_scene_bvh", "build_scene_bvhs", "bvh_stats", "memory_overhead"]
@@ -84,7 +85,7 @@ def build_scene_bvhs(segments, variants=VARIANTS, rounds: int = 3, obb_factor: f
     ``bvh_stats`` plus ``variant``, ``segments``, ``rounds``, ``obb_factor`` and
     ``obb_storage`` (hybrid), ``sah_lbvh``, ``sah_trbvh``, ``sah_ratio`` (TRBVH / LBVH) and,
     when ``timed``, ``build_seconds`` = ``{"first": {pass: s, "total": s}, "steady": {...}}``
-    for that variant's whole build (see ``build.build_timed``; ``repeat`` runs, "steady" when
+    for that variant's whole build (see ``hairjax.bvh.timed.build_timed``; ``repeat`` runs, "steady" when
     >= 2).
     """
     variants = _check_variants(variants)
@@ -92,7 +93,7 @@ def build_scene_bvhs(segments, variants=VARIANTS, rounds: int = 3, obb_factor: f
     centroids = segments.centroids()
     prims = (segments.p0, segments.p1, segments.radius)
     if timed:
-        res = build.build_timed(lo, hi, centroids, bits=bits, rounds=rounds, prims=prims,
+        res = build_timed(lo, hi, centroids, bits=bits, rounds=rounds, prims=prims,
                                 obb_factor=obb_factor, variants=variants, repeat=repeat,
                                 progress=progress, obb_storage=obb_storage)
         bvh, obb, threaded = res.bvh, res.obb, res.threaded
