@@ -281,10 +281,10 @@ def test_frag_vis_only_when_the_mask_composite_is_asked_for():
                                                   "coverage": "analytic", "composite": comp}})
         frags = cone_trace_fn(cfg)(scene.tree, scene.prims, scene.camera, px, py,
                                    jnp.zeros_like(px), jnp.int32(1), jnp.int32(0))
-        assert ("frag_vis" in frags) is present
+        assert (frags.frag_vis is not None) is present
         if present:
-            v = np.asarray(frags["frag_vis"])
-            ok = np.asarray(frags["frag_prim"]) >= 0
+            v = np.asarray(frags.frag_vis)
+            ok = np.asarray(frags.frag_prim) >= 0
             assert v.shape == ok.shape and np.all(v[~ok] == 0)
             assert ok.sum() > 100 and np.all((v >= 0) & (v <= 1))
             np.testing.assert_array_equal(v[ok[:, 0], 0], 1.0)  # nothing in front of the nearest

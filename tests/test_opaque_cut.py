@@ -74,8 +74,8 @@ def walk(opacity, cutoff, cut, variant="hybrid"):
 
 def weights(res, prims):
     """[R, K] weight x AT visibility of each kept fragment, and [R] alpha (as the shading reads)."""
-    vis = fragment_visibility({"at": jax.tree_util.tree_map(jnp.asarray, res["at"]),
-                               "frag_t": jnp.asarray(res["frag_t"])})
+    vis = fragment_visibility(jax.tree_util.tree_map(jnp.asarray, res["at"]),
+                              jnp.asarray(res["frag_t"]))
     prim = np.maximum(res["frag_prim"], 0)
     tau = np.asarray(jax.vmap(jax.vmap(prims.tau))(jnp.asarray(prim)))
     w = np.where(res["frag_prim"] >= 0, (1.0 - tau) * np.asarray(vis), 0.0)

@@ -1,8 +1,11 @@
 """End-to-end renders on a tiny procedural scene: invariances, outputs, errors."""
 
+import dataclasses
 import functools
 import json
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from hairjax import cli
@@ -95,7 +98,7 @@ def test_no_self_shadowing_acne():
     trans, _ = stages.transmit(sc.tree, sc.prims, behind, frags, threshold=0.05,
                                      lanes=128, refill_every=4)
     first = np.asarray(trans)[:, 0, 0, 0]
-    hit = np.asarray(frags["frag_prim"])[:, 0] >= 0
+    hit = np.asarray(frags.frag_prim)[:, 0] >= 0
     assert hit.sum() > 100
     assert np.mean(first[hit] == 1.0) > 0.98
     assert first[hit].min() > 0.05
@@ -155,3 +158,24 @@ def test_two_host_devices_give_the_same_image(tmp_path):
            "JAX_PLATFORMS": "cpu"}
     subprocess.run([sys.executable, "-c", script], check=True, env=env, timeout=600)
     np.testing.assert_array_equal(np.load(tmp_path / "img.npy"), rendered()["image"])
+
+
+def test_fragments_is_a_pytree_whose_absent_fields_are_structure_not_leaves():
+    from hairjax.render.at import at_init
+    from hairjax.render.fragments import Fragments
+
+    s, k, q = 4, 3, 2
+    at = jax.vmap(lambda _: at_init(5))(jnp.arange(s))
+    z = jnp.zeros
+    ray = Fragments(dirs=z((s, 3)), frag_t=z((s, k)), frag_prim=z((s, k), jnp.int32),
+                    frag_weight=z((s, k)), at=at, points=z((s, k, q, 3)),
+                    point_ok=z((s, k, q), bool), tests=z((s, 2), jnp.int32),
+                    overflow=z((s,), jnp.int32), culled_full=z((s,), jnp.int32))
+    cone = dataclasses.replace(ray, frag_coverage=z((s, k)), frag_vis=z((s, k)))
+    leaves = len(jax.tree_util.tree_leaves(ray))
+    assert leaves == 9 + len(at) and len(jax.tree_util.tree_leaves(cone)) == leaves + 2
+    # None fields change the structure (a different compiled pass), never add dummy arrays
+    assert jax.tree_util.tree_structure(ray) != jax.tree_util.tree_structure(cone)
+    back = jax.tree_util.tree_map(lambda a: a + 1, cone)
+    assert isinstance(back, Fragments) and back.frag_vis.shape == (s, k)
+    assert jax.tree_util.tree_map(lambda a: a, ray).frag_vis is None

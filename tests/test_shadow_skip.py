@@ -62,7 +62,7 @@ def passes(c, s, min_weight):
     spp = r.rate * r.rate
     rgb, alpha = (tiles.pixel_mean(np.asarray(x).reshape((total, spp) + x.shape[1:]))
                   for x in (rgb, alpha))
-    hit = int((np.asarray(frags["frag_prim"])[:, 0] >= 0).sum())
+    hit = int((np.asarray(frags.frag_prim)[:, 0] >= 0).sum())
     return rgb, alpha, int(counts[2]), hit
 
 

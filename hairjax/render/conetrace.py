@@ -3,9 +3,10 @@
 Each of the rate x rate sub-pixel cones (``camera.sample_cones``, not jittered: the cone covers the
 whole sub-pixel) walks the BVH with ``traverse.cone.cone_kernel``; the k nearest fragments carry
 their coverage f and up to Q stored shading points, and every fragment enters the AT structure
-with tau = (1 - f) + f * transparency. The pass returns the same per-sample dict as
-``raytrace.ray_trace_pass``, so the shared transmittance and shading passes consume it unchanged:
-``frag_weight`` = f * (1 - transparency), Q = ``render.shading_points`` points per fragment.
+with tau = (1 - f) + f * transparency. The pass returns ``Fragments`` as
+``raytrace.ray_trace_pass`` does, so the shared transmittance and shading passes consume them
+unchanged: ``frag_weight`` = f * (1 - transparency), Q = ``render.shading_points`` points per
+fragment.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from hairjax.camera import sample_cones
+from hairjax.render.fragments import Fragments
 from hairjax.render.mask import mask_visibility
 from hairjax.traverse.closest import HIT_BUFFER
 from hairjax.traverse.cone import NODES_PER_STEP, cone_kernel, fragment_points
@@ -38,11 +40,10 @@ def cone_trace_pass(tree, prims, cam, px, py, sub, rate, seed, *, k, at_nodes, c
 
     ``seed`` is unused (cones are not jittered) and kept for the ray pass's call signature;
     ``nodes_per_step``, ``hit_buffer``: see ``cone_kernel`` (speed knobs only). ``points``:
-    ``cone_points``; ``composite`` "mask" adds ``frag_vis`` [S, K] (``mask_visibility``), which
+    ``cone_points``; ``composite`` "mask" fills ``frag_vis`` [S, K] (``mask_visibility``), which
     the shading pass then uses in place of AT's visibility.
-    Returns ``dirs`` [S, 3] (cone axes), ``frag_t`` / ``frag_prim`` / ``frag_weight`` [S, K],
-    ``at``, ``points`` [S, K, Q, 3], ``point_ok`` [S, K, Q], ``tests`` [S, 2], ``overflow`` [S],
-    ``culled_full`` [S], plus ``frag_coverage`` [S, K] (f, 0 empty).
+    Returns the samples' ``Fragments`` (``dirs`` the cone axes), with ``frag_coverage`` [S, K]
+    (f, 0 empty).
     """
     del seed
     origin, axes, tan_half = sample_cones(cam, jnp.maximum(px, 0), py, sub, rate)
@@ -60,24 +61,25 @@ def cone_trace_pass(tree, prims, cam, px, py, sub, rate, seed, *, k, at_nodes, c
                                        coverage_rule=coverage_rule, q=q, points=points)
     tau = jax.vmap(jax.vmap(prims.tau))(prim)
     f = jnp.where(ok, res["frag_f"], 0.0)
-    out = {
-        "dirs": axes,
-        "frag_t": res["frag_t"],
-        "frag_prim": res["frag_prim"],
-        "frag_weight": f * (1.0 - tau),
-        "frag_coverage": f,
-        "at": res["at"],
-        "points": points,
-        "point_ok": point_ok,
-        "tests": res["tests"],
-        "overflow": res["overflow"],
-        "culled_full": res["culled_full"],
-    }
-    if composite == "mask":
-        out["frag_vis"] = mask_visibility(prims, origins, axes, tan_half, res["frag_prim"])
-    elif composite != "at":
+    if composite not in ("at", "mask"):
         raise ValueError(f"composite must be 'at' or 'mask', not {composite!r}")
-    return out
+    vis = None
+    if composite == "mask":
+        vis = mask_visibility(prims, origins, axes, tan_half, res["frag_prim"])
+    return Fragments(
+        dirs=axes,
+        frag_t=res["frag_t"],
+        frag_prim=res["frag_prim"],
+        frag_weight=f * (1.0 - tau),
+        at=res["at"],
+        points=points,
+        point_ok=point_ok,
+        tests=res["tests"],
+        overflow=res["overflow"],
+        culled_full=res["culled_full"],
+        frag_coverage=f,
+        frag_vis=vis,
+    )
 
 
 def cone_trace_fn(cfg, plain: bool = False):

@@ -160,9 +160,9 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
         sl = ids[real]
         image[sl] = pixel_mean(rows(rgb))[real]
         alpha[sl] = pixel_mean(rows(a))[real]
-        tests[sl] = rows(frags["tests"]).sum(axis=1)[real]
-        overflow += int((rows(frags["overflow"])[real] > 0).sum())
-        culled += int((rows(frags["culled_full"])[real] > 0).sum())
+        tests[sl] = rows(frags.tests).sum(axis=1)[real]
+        overflow += int((rows(frags.overflow)[real] > 0).sum())
+        culled += int((rows(frags.culled_full)[real] > 0).sum())
         # (padded pixels of the last tile count twice here: negligible for a total)
         shadow_tests += np.asarray(stests).reshape(-1, 3).sum(axis=0)
         bar.update(1)

@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from hairjax.camera import sample_rays
+from hairjax.render.fragments import Fragments
 from hairjax.traverse.closest import HIT_BUFFER, VISITS_PER_STEP, closest_kernel
 from hairjax.traverse.pool import run_leading
 
@@ -28,9 +29,7 @@ def ray_trace_pass(tree, prims, cam, px, py, sub, rate, seed, *, k, at_nodes, cu
     ``visits_per_step``: see ``closest_kernel`` (speed knobs that leave the image as it is; 0,
     False and 1 are the references the tests compare them with).
 
-    Returns a dict of per-sample arrays: ``dirs`` [S, 3], ``frag_t``/``frag_prim``/
-    ``frag_weight`` [S, K], ``at`` state, ``points`` [S, K, 1, 3], ``point_ok`` [S, K, 1],
-    ``tests`` [S, 2], ``overflow`` [S], ``culled_full`` [S].
+    Returns the samples' ``Fragments`` (Q = 1: each fragment's point is its hit).
     """
     origin, dirs = sample_rays(cam, jnp.maximum(px, 0), py, sub, rate, seed=seed)
     num = dirs.shape[0]
@@ -46,15 +45,15 @@ def ray_trace_pass(tree, prims, cam, px, py, sub, rate, seed, *, k, at_nodes, cu
     points = origins[:, None, :] + t[:, :, None] * dirs[:, None, :]
     tau = jax.vmap(jax.vmap(prims.tau))(prim)
     weight = jnp.where(ok, 1.0 - tau, 0.0)
-    return {
-        "dirs": dirs,
-        "frag_t": res["frag_t"],
-        "frag_prim": res["frag_prim"],
-        "frag_weight": weight,
-        "at": res["at"],
-        "points": points[:, :, None, :],
-        "point_ok": ok[:, :, None],
-        "tests": res["tests"],
-        "overflow": res["overflow"],
-        "culled_full": res["culled_full"],
-    }
+    return Fragments(
+        dirs=dirs,
+        frag_t=res["frag_t"],
+        frag_prim=res["frag_prim"],
+        frag_weight=weight,
+        at=res["at"],
+        points=points[:, :, None, :],
+        point_ok=ok[:, :, None],
+        tests=res["tests"],
+        overflow=res["overflow"],
+        culled_full=res["culled_full"],
+    )

@@ -11,6 +11,8 @@ import jax.numpy as jnp
 
 from hairjax.config import Config
 from hairjax.render import at as atmod
+from hairjax.render.at import ATState
+from hairjax.render.fragments import Fragments
 from hairjax.render.passes import shading_pass, transmittance_pass
 from hairjax.render.raytrace import ray_trace_pass
 from hairjax.render.volume_shadows import volume_transmittance_pass
@@ -19,15 +21,15 @@ __all__ = ["fragment_visibility", "shade", "shadow_points", "trace_fn", "transmi
            "volume_transmit"]
 
 
-def fragment_visibility(frags):
+def fragment_visibility(at: ATState, frag_t, frag_vis=None):
     """[S, K] visibility in front of each fragment: the coverage mask's (``frag_vis``, composite
-    "mask") or the AT curve's at the fragment's depth."""
-    if "frag_vis" in frags:
-        return frags["frag_vis"]
-    return jax.vmap(jax.vmap(atmod.at_visibility, in_axes=(None, 0)))(frags["at"], frags["frag_t"])
+    "mask") when given, else the AT curve's at the fragment's depth ``frag_t`` [S, K]."""
+    if frag_vis is not None:
+        return frag_vis
+    return jax.vmap(jax.vmap(atmod.at_visibility, in_axes=(None, 0)))(at, frag_t)
 
 
-def shadow_points(frags, min_weight):
+def shadow_points(frags: Fragments, min_weight):
     """Points [S, K, Q] that need shadow rays: real ones whose fragment adds more than
     ``min_weight`` to its pixel (coverage x (1 - transparency) x the visibility in front,
     ``fragment_visibility``).
@@ -39,38 +41,44 @@ def shadow_points(frags, min_weight):
     ``min_weight=None`` keeps every real point (the paper's: the reference in tests).
     """
     if min_weight is None:
-        return frags["point_ok"]
-    vis = fragment_visibility(frags)
-    adds = frags["frag_weight"] * vis  # [S, K]
-    return frags["point_ok"] & (adds > min_weight)[:, :, None]
+        return frags.point_ok
+    vis = fragment_visibility(frags.at, frags.frag_t, frags.frag_vis)
+    adds = frags.frag_weight * vis  # [S, K]
+    return frags.point_ok & (adds > min_weight)[:, :, None]
 
 
 @functools.partial(jax.jit, static_argnames=("threshold", "lanes", "refill_every",
                                              "min_weight"))
-def transmit(tree, prims, lights, frags, *, threshold, lanes, refill_every, min_weight=0.0):
-    return transmittance_pass(tree, prims, lights, frags["points"], jnp.maximum(
-        frags["frag_prim"], 0), shadow_points(frags, min_weight), threshold=threshold,
+def transmit(tree, prims, lights, frags: Fragments, *, threshold, lanes, refill_every,
+             min_weight=0.0):
+    """shadows = "rays": (transmittance [S, K, Q, NL], shadow test counts) of the points
+    ``shadow_points`` selects, through a lane pool of ``lanes``."""
+    return transmittance_pass(tree, prims, lights, frags.points, jnp.maximum(
+        frags.frag_prim, 0), shadow_points(frags, min_weight), threshold=threshold,
         lanes=lanes, refill_every=refill_every)
 
 
 @jax.jit
-def volume_transmit(volumes, prims, lights, frags):
+def volume_transmit(volumes, prims, lights, frags: Fragments):
     """shadows = "volume": the shadow-map lookup in place of the shadow rays (same outputs)."""
     del lights  # the light frames are in the maps
-    return volume_transmittance_pass(volumes, prims, frags["points"], jnp.maximum(
-        frags["frag_prim"], 0), frags["point_ok"])
+    return volume_transmittance_pass(volumes, prims, frags.points, jnp.maximum(
+        frags.frag_prim, 0), frags.point_ok)
 
 
 @functools.partial(jax.jit, static_argnames=("shading",))
-def shade(prims, lights, frags, trans, background, *, shading):
+def shade(prims, lights, frags: Fragments, trans, background, *, shading):
     """Per-sample colour [S, 3] and alpha [S]: the pixel means are taken on the host
     (``pixel_mean``), so that the pass does not depend on the rate."""
-    return shading_pass(prims, lights, shading, frags["dirs"], jnp.maximum(
-        frags["frag_prim"], 0), frags["frag_weight"], frags["frag_t"], frags["at"],
-        frags["points"], frags["point_ok"], trans, background, frags.get("frag_vis"))
+    return shading_pass(prims, lights, shading, frags.dirs, jnp.maximum(
+        frags.frag_prim, 0), frags.frag_weight, frags.frag_t, frags.at,
+        frags.points, frags.point_ok, trans, background, frags.frag_vis)
 
 
 def trace_fn(cfg: Config, plain: bool):
+    """(trace pass, Q points per fragment): ``render.method``'s pass with the config's static
+    capacities bound (``fragments`` K, ``at_nodes``, ``lanes``, ``refill_every``) and the
+    cut-off; fn(tree, prims, cam, px, py, sub, rate, seed) -> ``Fragments``."""
     r = cfg.render
     if r.method == "ray":
         return functools.partial(
