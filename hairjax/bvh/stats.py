@@ -85,8 +85,8 @@ def build_scene_bvhs(segments, variants=VARIANTS, rounds: int = 3, obb_factor: f
     ``bvh_stats`` plus ``variant``, ``segments``, ``rounds``, ``obb_factor`` and
     ``obb_storage`` (hybrid), ``sah_lbvh``, ``sah_trbvh``, ``sah_ratio`` (TRBVH / LBVH) and,
     when ``timed``, ``build_seconds`` = ``{"first": {pass: s, "total": s}, "steady": {...}}``
-    for that variant's whole build (see ``hairjax.bvh.timed.build_timed``; ``repeat`` runs, "steady" when
-    >= 2).
+    for that variant's whole build (see ``hairjax.bvh.timed.build_timed``; ``repeat`` runs,
+    "steady" when >= 2).
     """
     variants = _check_variants(variants)
     lo, hi = segments.bounds()

@@ -96,7 +96,8 @@ def build_timed(lo, hi, centroids, *, bits=63, rounds=3, gamma=treelets.TREELET_
     variant in ``variants`` (``"aabb"``, ``"hybrid"``): the OBB leaves (hybrid only, stored as
     ``obb_storage``; needs ``prims = (p0, p1, radius)`` in primitive order) and the threaded
     layout. The tree passes run once per repeat and are shared by the variants.
-    ``progress(run, repeat)``, if given, is called before each run. The tree equals ``build(lo, hi, centroids, bits=..., rounds=...)``.
+    ``progress(run, repeat)``, if given, is called before each run. The tree equals
+    ``build(lo, hi, centroids, bits=..., rounds=...)``.
     """
     variants = tuple(dict.fromkeys(variants))
     bad = [v for v in variants if v not in ("aabb", "hybrid")]
