@@ -13,7 +13,7 @@ from hairjax.experiments import paper_numbers as paper
 from hairjax.experiments import tables
 from hairjax.experiments.runner import error_parts, rms_percent
 from hairjax.experiments.spec import spec_from_dict
-from hairjax.render import driver
+from hairjax.render import driver, tiles
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "experiments"
 TABLES = ("table2", "table3", "table4", "table5", "table6")
@@ -329,7 +329,7 @@ def test_renders_of_a_method_share_the_tile_of_its_highest_rate_where_little_is_
     assert 16 < 36 * (1 - PAD_LIMIT)
     ref = run.config("straight", "aabb", "ray", spec.reference_rate).render.tile_samples
     # the reference takes its own top-rate tile, here capped by the memory budget
-    assert ref == min(px * spec.reference_rate ** 2, driver.MAX_TILE_SAMPLES) > 0
+    assert ref == min(px * spec.reference_rate ** 2, tiles.MAX_TILE_SAMPLES) > 0
     raw["presets"]["cpu"]["share_tiles"] = True
     shared = Runner(spec_from_dict(raw, "cpu", "table2"), RenderCache("/nonexistent"))
     assert {shared.config("straight", "aabb", "cone", r).render.tile_samples
