@@ -238,11 +238,16 @@ class RenderConfig:
     composite: str = _f("at", _choice("at", "mask"), "cone: each fragment's visibility from the "
                         "adaptive-transparency curve (the paper's), or from a 32-point coverage "
                         "mask of the cone's disc (who hides whom), scaled to AT's alpha")
-    shadows: str = _f("rays", _choice("rays", "volume"), "light transmittance: shadow rays from "
-                      "every shading point (the paper's), or a volumetric shadow map per "
-                      "directional light")
+    shadows: str = _f("rays", _choice("rays", "volume", "avsm"), "light transmittance: shadow "
+                      "rays from every shading point (the paper's), a volumetric shadow map per "
+                      "directional light, or an adaptive volumetric shadow map per directional "
+                      "light (texel rays with compressed transmittance curves)")
     shadow_grid: int = _f(128, _int(4, 512), "shadows = \"volume\": grid nodes (slices) per "
                           "light-space axis; memory 4 N^3 bytes per light")
+    avsm_resolution: int = _f(256, _int(2, 4096), "shadows = \"avsm\": texels per light-space "
+                              "axis; one BVH walk per texel and light")
+    avsm_nodes: int = _f(8, _int(1, 64), "shadows = \"avsm\": transmittance-curve nodes per "
+                         "texel; memory 8 R^2 N bytes per light")
     lanes: int = _f(2048, _int(1, 1 << 20), "traversal lane-pool size")
     refill_every: int = _f(4, _int(1, 1024), "steps between lane refills")
     tile_pixels: int = _f(0, _int(0, 1 << 26), "pixels per tile (0: choose from memory_budget_mb)")
@@ -420,11 +425,11 @@ def _resolve(raw: dict, ctx: _Ctx, base_dir: Path, default_name: str) -> Config:
         if not isinstance(raw["lights"], list) or not 1 <= len(raw["lights"]) <= 16:
             raise ctx.error("lights", "must be an array of 1..16 tables", raw["lights"])
         lights = tuple(_light(x, f"lights.{i}.", ctx) for i, x in enumerate(raw["lights"]))
-    if r.shadows == "volume":  # the light-space grid is orthographic: directional lights only
+    if r.shadows in ("volume", "avsm"):  # light-space grids are orthographic: directional only
         for i, lt in enumerate(lights):
             if lt.kind != "directional":
-                raise ctx.error(f"lights.{i}.kind", 'render.shadows = "volume" needs directional '
-                                'lights (use shadows = "rays")', lt.kind)
+                raise ctx.error(f"lights.{i}.kind", f'render.shadows = "{r.shadows}" needs '
+                                'directional lights (use shadows = "rays")', lt.kind)
     return Config(name=name, output=top.output, scene=s, camera=c, image=sec["image"], render=r,
                   lights=lights, shading=sec["shading"])
 

@@ -21,6 +21,7 @@ from hairjax.config import Config, load_hair
 from hairjax.hair import segments_of
 from hairjax.render import at as atmod
 from hairjax.render import compiled as compiled_passes
+from hairjax.render.avsm import avsm_transmittance_pass, prepare_maps
 from hairjax.render.mask import MASK_POINTS
 from hairjax.render.passes import Lights, shading_pass, transmittance_pass
 from hairjax.render.raytrace import ray_trace_pass
@@ -246,6 +247,14 @@ def _volume_transmittance(volumes, prims, lights, frags):
         frags["frag_prim"], 0), frags["point_ok"])
 
 
+@jax.jit
+def _avsm_transmittance(maps, prims, lights, frags):
+    """shadows = "avsm": the adaptive shadow-map lookup in place of the shadow rays."""
+    del lights  # the light frames are in the maps
+    return avsm_transmittance_pass(maps, prims, frags["points"], jnp.maximum(
+        frags["frag_prim"], 0), frags["point_ok"])
+
+
 @functools.partial(jax.jit, static_argnames=("shading",))
 def _shade(prims, lights, frags, trans, background, *, shading):
     """Per-sample colour [S, 3] and alpha [S]: the pixel means are taken on the host
@@ -359,6 +368,10 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
     if r.shadows == "volume":
         transmit = _volume_transmittance
         shadow_src, vol_times = prepare_volumes(scene.prims, scene.lights, r.shadow_grid)
+    elif r.shadows == "avsm":
+        transmit = _avsm_transmittance
+        shadow_src, vol_times = prepare_maps(scene.tree, scene.prims, scene.lights,
+                                             r.avsm_resolution, r.avsm_nodes)
     # the pass cache lowers the transmittance pass on ``scene.tree``: hand it the source instead
     lowered_scene = dataclasses.replace(scene, tree=shadow_src)
     shade = functools.partial(_shade, shading=cfg.shading)
@@ -431,7 +444,7 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
         "total_rays_per_second": (samples + int(shadow_tests[2]))
         / max(clock.times["trace"] + clock.times["transmittance"], 1e-9),
         "tiles": len(starts),
-        "shadow_volume": {**vol_times, "bytes": 0 if r.shadows != "volume" else
+        "shadow_volume": {**vol_times, "bytes": 0 if r.shadows == "rays" else
                           shadow_src.nbytes()},  # seconds: inside timings' compile/transmittance
         "devices": len(devices),
         "tile_pixels": per_tile,
