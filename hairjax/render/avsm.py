@@ -54,7 +54,9 @@ from hairjax.traverse.prims import walk_to_leaf
 
 NODES_PER_STEP = 4  # node visits per walk step, stopping at the first leaf (as anyhit's)
 DEPTH_EPS = 1e-5  # x the light-space depth extent: "just in front of" the own fragment
-LANES = 4096
+# Texel walks differ in length: a small pool refills often (a 64 x 64 map built 2.6x slower
+# with 4096 lanes than with 512)
+LANES = 512
 
 
 @functools.partial(

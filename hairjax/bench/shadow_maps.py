@@ -1,0 +1,90 @@
+"""Light transmittance: shadow rays vs the adaptive volumetric shadow map vs the uniform volume.
+
+    python -m hairjax.bench.shadow_maps [--config configs/default.toml] [--size 256] [--rate 2]
+        [--maps 128x8,256x8,256x4,512x8] [--grid 128] [--repeat 3] [--set KEY=VALUE ...]
+
+One prepared scene, one process: the shadow-ray render of the config (the reference image),
+``shadows = "volume"`` at --grid, and ``shadows = "avsm"`` at each RxN (texels per axis x
+curve nodes). Per row: RMS (percent of [0, 1], clip(image, 0, 1), all pixels and channels)
+against the shadow-ray image, the median of --repeat transmittance-pass seconds (the map's
+build included, compile excluded), its ratio to the shadow rays', the build alone, the lookup
+(transmittance - build) and the texel walks' node visits per texel.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from hairjax.config import load_config
+from hairjax.experiments.runner import rms_percent
+from hairjax.render import avsm
+from hairjax.render.driver import prepare, render
+
+
+def _run(cfg, scene, repeat):
+    outs = [render(cfg, scene) for _ in range(repeat + 1)][1:]  # the first compiles
+    trans = statistics.median(o["timings"]["transmittance"] for o in outs)
+    build = statistics.median(o["shadow_volume"]["build"] for o in outs)
+    return outs[-1], trans, build
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default="configs/default.toml")
+    ap.add_argument("--size", type=int, default=None, help="image width = height")
+    ap.add_argument("--rate", type=int, default=None)
+    ap.add_argument("--method", default=None, choices=("ray", "cone"))
+    ap.add_argument("--maps", default="128x8,256x8,256x4,512x8")
+    ap.add_argument("--grid", type=int, default=128, help='shadows = "volume" grid (0: none)')
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    args = ap.parse_args(argv)
+    sets = list(args.set)
+    if args.size:
+        sets += [f"image.width={args.size}", f"image.height={args.size}"]
+    if args.rate:
+        sets.append(f"render.rate={args.rate}")
+    if args.method:
+        sets.append(f'render.method="{args.method}"')
+    cfg = load_config(Path(args.config), sets)
+    scene = prepare(cfg)
+    r = cfg.render
+    print(f"# {args.config} {cfg.image.width}x{cfg.image.height} {r.method} {r.rate}x{r.rate}, "
+          f"{scene.bvh['leaves']} segments, {len(cfg.lights)} lights, median of {args.repeat}")
+    ref, t_rays, _ = _run(cfg, scene, args.repeat)
+    rays = ref["counters"]["shadow_rays"]
+    print(f"# shadow rays: {rays}, {ref['counters']['shadow_node_tests'] / max(rays, 1):.1f} "
+          f"node visits per ray")
+    print("| shadows | RMS vs rays % | transmittance s | x rays | build s | lookup s | "
+          "visits/texel | map MiB |")
+    print("|---|---|---|---|---|---|---|---|")
+    print(f"| rays | 0 | {t_rays:.3f} | 1.00 | - | - | - | - |")
+    rows = []
+    if args.grid:
+        rows.append(("volume " + str(args.grid), cfg.with_render(shadows="volume",
+                                                                 shadow_grid=args.grid)))
+    for spec in args.maps.split(","):
+        res, nodes = (int(x) for x in spec.split("x"))
+        rows.append((f"avsm {res}x{nodes}", cfg.with_render(shadows="avsm", avsm_resolution=res,
+                                                            avsm_nodes=nodes)))
+    for label, c in rows:
+        out, t, build = _run(c, scene, args.repeat)
+        vis = "-"
+        if c.render.shadows == "avsm":
+            maps, _ = avsm.prepare_maps(scene.tree, scene.prims, scene.lights,
+                                        c.render.avsm_resolution, c.render.avsm_nodes)
+            vis = f"{int(maps.visits[0]) / (maps.depth.shape[0] * maps.resolution ** 2):.0f}"
+        print(f"| {label} | {rms_percent(out['image'], ref['image']):.2f} | {t:.3f} | "
+              f"{t / t_rays:.2f} | {build:.3f} | {t - build:.3f} | {vis} | "
+              f"{out['shadow_volume']['bytes'] / 2**20:.1f} |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    np.seterr(all="ignore")
+    sys.exit(main())
