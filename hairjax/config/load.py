@@ -80,11 +80,11 @@ def _resolve(raw: dict, ctx: Context, base_dir: Path, default_name: str) -> Conf
         if not isinstance(raw["lights"], list) or not 1 <= len(raw["lights"]) <= 16:
             raise ctx.error("lights", "must be an array of 1..16 tables", raw["lights"])
         lights = tuple(_light(x, f"lights.{i}.", ctx) for i, x in enumerate(raw["lights"]))
-    if r.shadows == "volume":  # the light-space grid is orthographic: directional lights only
+    if r.shadows in ("volume", "avsm"):  # light-space grids are orthographic: directional only
         for i, lt in enumerate(lights):
             if lt.kind != "directional":
-                raise ctx.error(f"lights.{i}.kind", 'render.shadows = "volume" needs directional '
-                                'lights (use shadows = "rays")', lt.kind)
+                raise ctx.error(f"lights.{i}.kind", f'render.shadows = "{r.shadows}" needs '
+                                'directional lights (use shadows = "rays")', lt.kind)
     return Config(name=name, output=top.output, scene=s, camera=c, image=sec["image"], render=r,
                   lights=lights, shading=sec["shading"])
 

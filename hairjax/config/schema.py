@@ -172,11 +172,16 @@ class RenderConfig:
     composite: str = _f("at", choice("at", "mask"), "cone: each fragment's visibility from the "
                         "adaptive-transparency curve (the paper's), or from a 32-point coverage "
                         "mask of the cone's disc (who hides whom), scaled to AT's alpha")
-    shadows: str = _f("rays", choice("rays", "volume"), "light transmittance: shadow rays from "
-                      "every shading point (the paper's), or a volumetric shadow map per "
-                      "directional light")
+    shadows: str = _f("rays", choice("rays", "volume", "avsm"), "light transmittance: shadow "
+                      "rays from every shading point (the paper's), a volumetric shadow map per "
+                      "directional light, or an adaptive volumetric shadow map per directional "
+                      "light (texel rays with compressed transmittance curves)")
     shadow_grid: int = _f(128, integer(4, 512), "shadows = \"volume\": grid nodes (slices) per "
                           "light-space axis; memory 4 N^3 bytes per light")
+    avsm_resolution: int = _f(256, integer(2, 4096), "shadows = \"avsm\": texels per light-space "
+                              "axis; one BVH walk per texel and light")
+    avsm_nodes: int = _f(8, integer(1, 64), "shadows = \"avsm\": transmittance-curve nodes per "
+                         "texel; memory 8 R^2 N bytes per light")
     lanes: int = _f(2048, integer(1, 1 << 20), "traversal lane-pool size")
     refill_every: int = _f(4, integer(1, 1024), "steps between lane refills")
     tile_pixels: int = _f(0, integer(0, 1 << 26), "pixels per tile (0: choose from "

@@ -29,6 +29,7 @@ from hairjax.render.tiles import (
     tile_pixels,
     tile_samples,
 )
+from hairjax.render.avsm import prepare_maps
 from hairjax.render.volume_shadows import prepare_volumes
 
 # prepare and Scene are part of the entry point: prepare once, render many configs of it.
@@ -120,6 +121,10 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
     if r.shadows == "volume":
         transmit = stages.volume_transmit
         shadow_src, vol_times = prepare_volumes(scene.prims, scene.lights, r.shadow_grid)
+    elif r.shadows == "avsm":
+        transmit = stages.avsm_transmit
+        shadow_src, vol_times = prepare_maps(scene.tree, scene.prims, scene.lights,
+                                             r.avsm_resolution, r.avsm_nodes)
     # the pass cache lowers the transmittance pass on ``scene.tree``: hand it the source instead
     lowered_scene = dataclasses.replace(scene, tree=shadow_src)
     shade = functools.partial(stages.shade, shading=cfg.shading)
@@ -192,7 +197,7 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
         "total_rays_per_second": (samples + int(shadow_tests[2]))
         / max(clock.times["trace"] + clock.times["transmittance"], 1e-9),
         "tiles": len(starts),
-        "shadow_volume": {**vol_times, "bytes": 0 if r.shadows != "volume" else
+        "shadow_volume": {**vol_times, "bytes": 0 if r.shadows == "rays" else
                           shadow_src.nbytes()},  # seconds: inside timings' compile/transmittance
         "devices": len(devices),
         "tile_pixels": per_tile,

@@ -15,10 +15,11 @@ from hairjax.fragments.at import ATState
 from hairjax.render.fragments import Fragments
 from hairjax.render.passes import shading_pass, transmittance_pass
 from hairjax.render.raytrace import ray_trace_pass
+from hairjax.render.avsm import avsm_transmittance_pass
 from hairjax.render.volume_shadows import volume_transmittance_pass
 
 __all__ = ["fragment_visibility", "shade", "shadow_points", "trace_fn", "transmit",
-           "volume_transmit"]
+           "volume_transmit", "avsm_transmit"]
 
 
 def fragment_visibility(at: ATState, frag_t, frag_vis=None):
@@ -63,6 +64,14 @@ def volume_transmit(volumes, prims, lights, frags: Fragments):
     """shadows = "volume": the shadow-map lookup in place of the shadow rays (same outputs)."""
     del lights  # the light frames are in the maps
     return volume_transmittance_pass(volumes, prims, frags.points, jnp.maximum(
+        frags.frag_prim, 0), frags.point_ok)
+
+
+@jax.jit
+def avsm_transmit(maps, prims, lights, frags: Fragments):
+    """shadows = "avsm": the adaptive shadow-map lookup in place of the shadow rays."""
+    del lights  # the light frames are in the maps
+    return avsm_transmittance_pass(maps, prims, frags.points, jnp.maximum(
         frags.frag_prim, 0), frags.point_ok)
 
 
