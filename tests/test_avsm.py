@@ -14,8 +14,8 @@ from hairjax import oracle
 from hairjax.config import LightConfig, config_from_dict
 from hairjax.errors import ConfigError
 from hairjax.render import avsm, driver
-from hairjax.render.prepare import build_tree
 from hairjax.render.passes import Lights
+from hairjax.render.prepare import build_tree
 from hairjax.traverse.prims import Prims
 from tests.test_volume_shadows import random_slab, strands
 

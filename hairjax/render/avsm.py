@@ -45,8 +45,8 @@ import time
 import jax
 import jax.numpy as jnp
 
-from hairjax.geometry.aabb import ray_aabb, safe_inv3
 from hairjax.fragments import at as atmod
+from hairjax.geometry.aabb import ray_aabb, safe_inv3
 from hairjax.render.volume_shadows import _basis
 from hairjax.traverse.closest import FAR
 from hairjax.traverse.pool import run_pool

@@ -20,6 +20,7 @@ import numpy as np
 from hairjax.config import Config
 from hairjax.render import compiled as compiled_passes
 from hairjax.render import stages
+from hairjax.render.avsm import prepare_maps
 from hairjax.render.prepare import Scene, prepare
 from hairjax.render.tiles import (
     pixel_mean,
@@ -29,7 +30,6 @@ from hairjax.render.tiles import (
     tile_pixels,
     tile_samples,
 )
-from hairjax.render.avsm import prepare_maps
 from hairjax.render.volume_shadows import prepare_volumes
 
 # prepare and Scene are part of the entry point: prepare once, render many configs of it.

@@ -12,14 +12,21 @@ import jax.numpy as jnp
 from hairjax.config import Config
 from hairjax.fragments import at as atmod
 from hairjax.fragments.at import ATState
+from hairjax.render.avsm import avsm_transmittance_pass
 from hairjax.render.fragments import Fragments
 from hairjax.render.passes import shading_pass, transmittance_pass
 from hairjax.render.raytrace import ray_trace_pass
-from hairjax.render.avsm import avsm_transmittance_pass
 from hairjax.render.volume_shadows import volume_transmittance_pass
 
-__all__ = ["fragment_visibility", "shade", "shadow_points", "trace_fn", "transmit",
-           "volume_transmit", "avsm_transmit"]
+__all__ = [
+    "avsm_transmit",
+    "fragment_visibility",
+    "shade",
+    "shadow_points",
+    "trace_fn",
+    "transmit",
+    "volume_transmit",
+]
 
 
 def fragment_visibility(at: ATState, frag_t, frag_vis=None):
