@@ -305,11 +305,13 @@ def test_paper_numbers_match_the_text():
     assert round(sum(ray) / 6) == 63 and round(sum(cone) / 6) == 53
 
 
-def test_readme_embeds_the_experiment_key_table():
-    from hairjax.experiments.spec import reference_markdown
+def test_docs_experiments_md_is_generated_from_the_current_spec():
+    from hairjax.experiments.spec import DOC_COMMAND, experiments_doc
 
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    assert reference_markdown() in readme
+    root = Path(__file__).resolve().parents[1]
+    doc = (root / "docs" / "experiments.md").read_text()
+    assert doc == experiments_doc(), f"docs/experiments.md is stale: run {DOC_COMMAND}"
+    assert "docs/experiments.md" in (root / "README.md").read_text()
 
 
 def test_renders_of_a_method_share_the_tile_of_its_highest_rate_where_little_is_padding():

@@ -250,7 +250,7 @@ def load_spec(path, preset: str | None = None) -> Spec:
 
 
 def reference_markdown() -> str:
-    """The experiment-config key table (for the README)."""
+    """The experiment-config key table (docs/experiments.md, ``experiments_doc``)."""
     lines = ["| key | default | allowed | meaning |", "|---|---|---|---|"]
     for f in dataclasses.fields(Spec):
         default = "required" if f.default is None else f"`{toml_repr(f.default)}`"
@@ -261,3 +261,22 @@ def reference_markdown() -> str:
     lines.append("| `[presets.NAME]` | — | ci, cpu, paper | tables of the keys above (all but "
                  "`table`) that replace the top-level values under `--preset NAME` |")
     return "\n".join(lines) + "\n"
+
+
+DOC_COMMAND = "python -m hairjax.experiments.spec > docs/experiments.md"
+
+
+def experiments_doc() -> str:
+    """docs/experiments.md: a header naming the generating command, then the key table."""
+    return ("# Experiment config reference\n\n"
+            f"Generated from `hairjax/experiments/spec.py` by `{DOC_COMMAND}`; do not edit by "
+            "hand.\n\n"
+            "An experiment config (`configs/experiments/tableN.toml`) names one of the paper's "
+            "tables, the scenes and the sweep; `hairjax experiment CONFIG --preset ci|cpu|paper` "
+            "runs it. The top level is the paper's setting and a preset replaces the keys it "
+            "names. A bad key or value is one error line naming the file, the key and the "
+            "value.\n\n" + reference_markdown())
+
+
+if __name__ == "__main__":
+    print(experiments_doc(), end="")
