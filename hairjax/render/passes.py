@@ -73,15 +73,10 @@ def _towards(lights, p):
     return jax.vmap(one)(jnp.arange(lights.count))
 
 
-def transmittance_pass(tree, prims, lights, points, point_prim, point_ok, *, threshold, lanes,
-                       refill_every):
-    """Shadow transmittance [S, K, Q, NL] for shading points [S, K, Q, 3], and the counts
-    [3] (node box tests, primitive tests, shadow rays cast).
-
-    ``point_prim`` [S, K] is the segment each fragment lies on (excluded from its own shadow
-    rays), ``point_ok`` [S, K, Q] marks real points. Invalid points get transmittance 0 and
-    cost nothing: the queue holds only the valid ones.
-    """
+def shadow_queue(lights, points, point_prim, point_ok):
+    """The shadow rays of shading points [S, K, Q, 3] as a queue: (ray_of(i) -> (origin [3],
+    unit dir [3], tmax, skip prim) of entry i, idx [C] the (point, light) slot of each entry,
+    num the real entries, C the capacity). Only ``point_ok`` points are queued."""
     s, k, q, _ = points.shape
     nl = lights.count
     flat_p = points.reshape(-1, 3)
@@ -98,6 +93,21 @@ def transmittance_pass(tree, prims, lights, points, point_prim, point_ok, *, thr
         towards, tmax = shademod.light_direction(_light(lights, j), (p[0], p[1], p[2]))
         return p, jnp.stack(towards), jnp.minimum(tmax, FAR), flat_prim[point // q]
 
+    return ray_of, idx, num, cap
+
+
+def transmittance_pass(tree, prims, lights, points, point_prim, point_ok, *, threshold, lanes,
+                       refill_every):
+    """Shadow transmittance [S, K, Q, NL] for shading points [S, K, Q, 3], and the counts
+    [3] (node box tests, primitive tests, shadow rays cast).
+
+    ``point_prim`` [S, K] is the segment each fragment lies on (excluded from its own shadow
+    rays), ``point_ok`` [S, K, Q] marks real points. Invalid points get transmittance 0 and
+    cost nothing: the queue holds only the valid ones.
+    """
+    s, k, q, _ = points.shape
+    nl = lights.count
+    ray_of, idx, num, cap = shadow_queue(lights, points, point_prim, point_ok)
     kernel = shadow_kernel_of(tree, prims, ray_of, threshold=threshold)
     res, _ = run_pool(kernel, num, cap, lanes=lanes, refill_every=refill_every)
     live = jnp.arange(cap) < num

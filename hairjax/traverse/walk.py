@@ -70,6 +70,8 @@ class Sink(NamedTuple):
     emit: Callable  # state -> the item's result dict
     pending: Callable | None = None  # state -> bool: a hit not yet taken in (the lane goes on)
     culls: bool = False  # rule reports culled visits (counted as ``culled_full``)
+    tally: Callable | None = None  # () -> int32 [C] zeros: rule's second value is an int32 [C]
+    #                  increment per visit instead (summed as ``tally``; counting sinks, bench)
     buffer: Any = None  # hitbuffer.HitBuffer: hits the pool drains in batches, or None
 
 
@@ -77,7 +79,8 @@ class Lane(NamedTuple):
     node: jax.Array  # int32 next node to visit; N = finished
     ray: Any  # the query's per-lane pytree
     tests: jax.Array  # [2] int32 (node visits, primitive tests)
-    culled: jax.Array | None  # int32 visits the sink's rule counted as culled (culls only)
+    culled: jax.Array | None  # int32 visits the sink's rule counted as culled (culls only),
+    #                           or int32 [C] its tally (``Sink.tally``)
     hits: dict  # the sink's state
 
 
@@ -86,8 +89,8 @@ def walk_to_leaf(tree, node, visits, box_test, culled, leaf_box=True):
     leaf entered.
 
     ``box_test(i) -> (box, cut)``: whether the walk enters node ``i``, and whether the visit
-    counts as culled (``cut`` None: nothing is counted, ``culled`` is None too); both are masked
-    for a finished lane. With ``leaf_box`` False a leaf is entered whatever its box test says
+    counts as culled (``cut`` None: nothing is counted, ``culled`` is None too; an int32 array:
+    added to ``culled`` of its shape, a tally); both are masked for a finished lane. With ``leaf_box`` False a leaf is entered whatever its box test says
     (any-hit: its next node is i + 1 either way, and its primitive test decides). Returns (next
     node, found a leaf, its segment (meaningful only if found), visits made, ``culled`` plus the
     visits counted as culled).
@@ -107,8 +110,10 @@ def walk_to_leaf(tree, node, visits, box_test, culled, leaf_box=True):
         leaf = box & is_leaf
         # the walk stays AT the leaf; its segment is read once, after the loop
         nxt = jnp.where(leaf, i, jnp.where(box, i + 1, tree.skip[i]))
-        if counting:
+        if counting and cut.dtype == jnp.bool_:
             culled = culled + (cut & active).astype(jnp.int32)
+        elif counting:
+            culled = culled + jnp.where(active, cut, 0).astype(jnp.int32)
         return jnp.where(active, nxt, node), found | leaf, count + active.astype(jnp.int32), culled
 
     node, found, count, culled = jax.lax.fori_loop(
@@ -131,7 +136,7 @@ def walk_kernel(tree, query: Query, sink: Sink, visits: int) -> Kernel:
             node=jnp.where(live, 0, num_nodes).astype(jnp.int32),
             ray=query.start(jnp.maximum(item, 0)),
             tests=jnp.zeros((2,), jnp.int32),
-            culled=jnp.int32(0) if sink.culls else None,
+            culled=jnp.int32(0) if sink.culls else (None if sink.tally is None else sink.tally()),
             hits=sink.init(),
         )
 
@@ -153,7 +158,9 @@ def walk_kernel(tree, query: Query, sink: Sink, visits: int) -> Kernel:
 
     def emit(lane):
         res = {**sink.emit(lane.hits), "tests": lane.tests}
-        return res if lane.culled is None else {**res, "culled_full": lane.culled}
+        if lane.culled is None:
+            return res
+        return {**res, "culled_full" if sink.culls else "tally": lane.culled}
 
     if buf is None:
         return Kernel(init, step, done, emit)
