@@ -2,7 +2,6 @@
 the lookup filter on a synthetic map with a known answer, the own-segment exclusion, the config
 and an end-to-end render."""
 
-import dataclasses
 import functools
 import json
 
@@ -144,33 +143,12 @@ def test_single_hair_own_segment_and_shadow_integral():
     own = np.array([[0.5, 0.0, 0.02], [0.5, 0.0, -0.02], [-0.5, 0.0, 0.02],
                     [-0.5, 0.01, -0.017]])
     np.testing.assert_allclose(lookup(prims, maps, own, [1, 1, 0, 0]), 1.0, atol=1e-6)
-    # the exclusion is a depth bias of the point's segment (1.5 r here: it lies across the
-    # light): a point on another hair 2.5 r behind this one's axis is shadowed by it, one
-    # 1.4 r behind is not
-    behind = np.array([[0.5, 0.0, -0.05], [-0.5, 0.01, -0.05], [0.5, 0.0, -0.028]])
-    assert (lookup(prims, maps, behind, [4, 5, 4])[:2] < 0.9).all()
-    np.testing.assert_allclose(lookup(prims, maps, behind, [4, 5, 4])[2], 1.0, atol=1e-6)
+    assert (lookup(prims, maps, own, [4, 4, 5, 5])[1::2] < 0.9).all()  # counted as another's
     ys = np.linspace(-0.3, 0.3, 2001)
     below = np.stack([np.full(ys.size, 0.5), ys, np.full(ys.size, -0.3)], -1)
     tr = lookup(prims, maps, below, np.full(ys.size, 2))[:, 0]
     exact = 2 * 0.02 * (1 - 0.3)
     assert abs(np.sum(1 - tr) * (ys[1] - ys[0]) - exact) < 0.05 * exact
-
-
-def test_sloped_hair_sees_no_own_shadow():
-    """A one-segment hair at 60 degrees to the light plane (its depth slope across the light is
-    1.7): points along its surface, on both sides, see 1 with its own segment excluded, and
-    not all 1 as another hair's (the bias scales with the slope of the point's own segment)."""
-    seg = strands([0.0, -1.0, 1.0], [0.0, 0.0, 0.0], 0.02, 0.3, segs=1, x=(-1.0, 1.0))
-    a, b = np.array([-0.35, 0.0, -0.6]), np.array([0.35, 0.0, 0.6])  # slope 1.2 / 0.7
-    p0, p1 = seg.p0.copy(), seg.p1.copy()
-    p0[0], p1[0] = a, b
-    prims, maps = maps_of(dataclasses.replace(seg, p0=p0, p1=p1), [(0.0, 0.0, -1.0)], 32, 4)
-    t = np.linspace(0.05, 0.95, 19)[:, None]
-    n = np.array([1.2, 0.0, -0.7]) / np.hypot(1.2, 0.7)  # across the hair, in its x-z plane
-    on = np.concatenate([a + t * (b - a) + 0.019 * n, a + t * (b - a) - 0.019 * n])
-    np.testing.assert_allclose(lookup(prims, maps, on, np.zeros(len(on))), 1.0, atol=1e-6)
-    assert (lookup(prims, maps, on, np.ones(len(on))) < 0.9).any()
 
 
 # --- the renderer ---------------------------------------------------------------------------

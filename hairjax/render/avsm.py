@@ -22,14 +22,11 @@ would see (a hair covering the fraction c darkens that part only). Hairs in one 
 The lookup. Bilinear across the four texel centres around the point's (u, v); in depth, each
 texel's curve is the AT step function (``at_visibility``: the nodes strictly in front of the
 depth). Self-shadowing: a point lies on its own segment, which sits in the curve at (nearly) the
-point's depth; shadow rays exclude it (``anyhit``'s skip_prim), and the lookup reads the curves
-in front of it by a slope-scaled depth bias, as shadow maps do (``own_depth_bias``): 1.5 r (a
-point on the hair's far side lies r behind the fragment at its axis) plus 1.5 texel diagonals
-times the segment's depth slope across the light plane (a texel's fragment of the own segment
-is the middle of the piece in that texel, up to ~1.5 diagonals along the hair from the point),
-never in front of the segment's nearer end nor behind the point. Other hairs within the bias in
-front of the point are missed with it; re-clipping the own segment against the four texels to
-find its fragment depth exactly costs ~2x this lookup (the bench's lookup column).
+point's depth; shadow rays exclude it (``anyhit``'s skip_prim), and so does the lookup: it
+re-clips the point's own segment to each of the four texels and, where the segment has a
+fragment there, looks that texel up just in front of it (min(point depth, own depth - eps)), so
+neither the own hair nor anything behind it counts. Node depths are fragment depths (AT deletes
+nodes, never moves a depth), so the own node is excluded whenever it survived compression.
 
 Compression: with more fragments than N nodes, AT merges the step that changes the area under
 the curve least; the total transmittance (the light reaching anything behind the hair) stays
@@ -57,11 +54,6 @@ from hairjax.traverse.walk import walk_to_leaf
 
 NODES_PER_STEP = 4  # node visits per walk step, stopping at the first leaf (as anyhit's)
 DEPTH_EPS = 1e-5  # x the light-space depth extent: "just in front of" the own fragment
-# The lookup's own-segment depth bias (``own_depth_bias``): a point on the hair's far side is r
-# behind its fragment, and a texel's fragment of a sloped segment lies up to ~1.5 texel
-# diagonals along it from the point.
-BIAS_R = 1.5
-BIAS_T = 1.5
 # Texel walks differ in length: a small pool refills often (a 64 x 64 map built 2.6x slower
 # with 4096 lanes than with 512)
 LANES = 512
@@ -246,33 +238,19 @@ def bilinear(gu, gv, r):
     return iu, iv, jnp.clip(gu - iu, 0.0, 1.0), jnp.clip(gv - iv, 0.0, 1.0)
 
 
-def own_depth_bias(prims, prim, axes, cell):
-    """How far in front of a point on segment ``prim`` its lookup reads (module docstring):
-    BIAS_R r + BIAS_T x the texel diagonal x the segment's depth slope across the light plane,
-    and the depth of the segment's nearer end (the own fragment lies behind it)."""
-    a = tuple(prims.p0[prim, i] for i in range(3))
-    b = tuple(prims.p1[prim, i] for i in range(3))
-    zero = jnp.zeros((3,), jnp.float32)
-    g0, g1 = _project(a, axes, zero), _project(b, axes, zero)
-    lp = jnp.sqrt((g1[0] - g0[0]) ** 2 + (g1[1] - g0[1]) ** 2)
-    diag = jnp.sqrt(cell[0] * cell[0] + cell[1] * cell[1])
-    slope = jnp.abs(g1[2] - g0[2]) / jnp.maximum(lp, 1e-6 * diag)  # capped: a hair along w
-    return BIAS_R * prims.radius[prim] + BIAS_T * diag * slope, jnp.minimum(g0[2], g1[2])
-
-
 def _lookup_one(prims, axes, origin, cell, depth, trans, p, prim):
     """Transmittance toward one light at point p (a 3-tuple) on segment ``prim``, the own
-    segment excluded by a depth bias (module docstring)."""
+    segment excluded (module docstring)."""
     r = depth.shape[0]
     g = _project(p, axes, origin)
     iu, iv, fu, fv = bilinear(g[0] / cell[0] - 0.5, g[1] / cell[1] - 0.5, r)
-    bias, near = own_depth_bias(prims, prim, axes, cell)
-    # never in front of the own segment's nearer end, never behind the point
-    z = jnp.minimum(g[2], jnp.maximum(g[2] - bias, near - origin[2] - DEPTH_EPS * cell[2]))
+    eps = DEPTH_EPS * cell[2]
     total = jnp.float32(0.0)
     for a in (0, 1):
         for b in (0, 1):
             ju, jv = iu + a, iv + b
+            own, own_depth, _ = segment_fragment(prims, prim, axes, origin, cell, ju, jv)
+            z = jnp.where(own, jnp.minimum(g[2], own_depth - eps), g[2])
             wgt = (fu if a else 1.0 - fu) * (fv if b else 1.0 - fv)
             total += wgt * curve_at(depth[ju, jv], trans[ju, jv], z)
     return total
