@@ -220,25 +220,24 @@ def _run_render(args: argparse.Namespace) -> int:
     from hairjax.render.output import write_outputs
 
     result = render(config, progress=not args.quiet)
-    meta = {k: v for k, v in result.items() if k not in ("image", "alpha", "tests")}
-    meta["config"] = config.to_dict()
-    extra = {"A": result["alpha"], "node_tests": result["tests"][..., 0].astype("float32"),
-             "prim_tests": result["tests"][..., 1].astype("float32")}
+    meta = {**result.meta(), "config": config.to_dict()}
     out = Path(args.out or config.output)
-    paths = write_outputs(out, config.name, result["image"], meta, extra)
-    t = result["timings"]
+    paths = write_outputs(out, config.name, result.image, meta, result.channels())
+    t = result.timings
     print(f"{config.name}: {config.render.method} {config.render.rate}x{config.render.rate} "
           f"{config.image.width}x{config.image.height} in {t['total']:.2f} s (trace "
           f"{t['trace']:.2f}, transmittance {t['transmittance']:.2f}, shading "
           f"{t['shading']:.2f}; scene and BVH {t['prepare']:.1f}, compile {t['compile']:.1f}, "
           f"wall {t['wall']:.1f}) -> {paths['png']}")
-    status = result["status"]
-    if status["fragment_overflow_samples"]:
-        print(f"  note: {status['fragment_overflow_samples']} of {status['samples']} samples had "
+    status = result.status
+    if not status.lost_any():
+        return 0
+    if status.fragment_overflow_samples:
+        print(f"  note: {status.fragment_overflow_samples} of {status.samples} samples had "
               f"more hits than the {config.render.fragments}-fragment list (kept in AT only)",
               file=sys.stderr)
-    if status.get("culled_beyond_k_samples"):
-        print(f"  note: {status['culled_beyond_k_samples']} of {status['samples']} samples culled "
+    if status.culled_beyond_k_samples:
+        print(f"  note: {status.culled_beyond_k_samples} of {status.samples} samples culled "
               f"nodes beyond the {config.render.fragments}th hit (cutoff = \"exact\"; hits there "
               "reach neither the list nor AT)", file=sys.stderr)
     return 0

@@ -173,12 +173,12 @@ def test_avsm_render_runs_and_stays_close_to_ray_shadows():
     scene = driver.prepare(cfg())
     rays = driver.render(cfg(), scene)
     out = driver.render(cfg(shadows="avsm", avsm_resolution=64, avsm_nodes=8), scene)
-    img = out["image"]
+    img = out.image
     assert np.isfinite(img).all() and (img >= 0).all()
-    assert out["counters"]["shadow_rays"] == 0 < rays["counters"]["shadow_rays"]
-    assert out["shadow_volume"]["bytes"] >= 2 * 64 * 64 * 8 * 8
-    np.testing.assert_array_equal(out["alpha"], rays["alpha"])
-    a, b = (np.clip(x["image"], 0, 1) for x in (rays, out))
+    assert out.counters["shadow_rays"] == 0 < rays.counters["shadow_rays"]
+    assert out.shadow_volume["bytes"] >= 2 * 64 * 64 * 8 * 8
+    np.testing.assert_array_equal(out.alpha, rays.alpha)
+    a, b = (np.clip(x.image, 0, 1) for x in (rays, out))
     rms = np.sqrt(np.mean((a - b) ** 2))
     assert 1e-5 < rms < 0.02, rms
 

@@ -48,21 +48,21 @@ def counts(stats, what):
 
 def test_a_multi_tile_render_compiles_each_pass_once_and_runtime_settings_reuse_them(cache):
     first = driver.render(cfg(tile_pixels=128), scene())  # 400 pixels: 4 tiles, the last padded
-    assert first["tiles"] == 4
+    assert first.tiles == 4
     assert counts(driver.compile_stats(), "misses") == (1, 1, 1)
     assert counts(driver.compile_stats(), "hits") == (0, 0, 0)
-    assert first["timings"]["compile"] > 0
+    assert first.timings["compile"] > 0
 
     # The seed and the background are inputs of the compiled passes, not part of their code.
     other = driver.render(cfg(tile_pixels=128, seed=7, image={"background": [0.9, 0.1, 0.0]}),
                           scene())
     stats = driver.compile_stats()
     assert counts(stats, "misses") == (1, 1, 1) and counts(stats, "hits") == (1, 1, 1)
-    assert other["timings"]["compile"] < first["timings"]["compile"]
-    assert not np.array_equal(first["alpha"], other["alpha"])  # the new seed's jitter was used
-    bg = other["alpha"] < 1e-6
-    np.testing.assert_allclose(other["image"][bg], np.broadcast_to([0.9, 0.1, 0.0],
-                                                                   other["image"][bg].shape), rtol=1e-6)
+    assert other.timings["compile"] < first.timings["compile"]
+    assert not np.array_equal(first.alpha, other.alpha)  # the new seed's jitter was used
+    bg = other.alpha < 1e-6
+    np.testing.assert_allclose(other.image[bg], np.broadcast_to([0.9, 0.1, 0.0],
+                                                                other.image[bg].shape), rtol=1e-6)
 
     # A shading weight is code of the shading pass only; the shadow threshold of the
     # transmittance pass only.
@@ -81,10 +81,10 @@ def test_renders_of_any_rate_with_the_same_tile_samples_share_every_pass(cache):
     images are bit-identical to those rendered without padding."""
     one = driver.render(cfg(rate=1, tile_pixels=256), scene())
     two = driver.render(cfg(rate=2, tile_pixels=64), scene())
-    assert one["tile_samples"] == two["tile_samples"] == 256
+    assert one.tile_samples == two.tile_samples == 256
     stats = driver.compile_stats()
     assert counts(stats, "misses") == (1, 1, 1) and counts(stats, "hits") == (1, 1, 1)
-    assert not np.array_equal(one["image"], two["image"])  # the rate was used
+    assert not np.array_equal(one.image, two.image)  # the rate was used
 
     alone = {rate: driver.render(cfg(rate=rate), scene()) for rate in (1, 3)}
     assert counts(driver.compile_stats(), "misses") == (3, 3, 3)  # two more tile shapes
@@ -92,12 +92,12 @@ def test_renders_of_any_rate_with_the_same_tile_samples_share_every_pass(cache):
               for rate in (1, 2, 3)}
     stats = driver.compile_stats()
     assert counts(stats, "misses") == (4, 4, 4) and counts(stats, "hits") == (3, 3, 3)
-    assert {r["tile_samples"] for r in shared.values()} == {2048}
-    assert shared[3]["tiles"] == 3 and shared[1]["tiles"] == 1  # 192 pixels x 9 samples fit
+    assert {r.tile_samples for r in shared.values()} == {2048}
+    assert shared[3].tiles == 3 and shared[1].tiles == 1  # 192 pixels x 9 samples fit
     for rate, ref in alone.items():
         for what in ("image", "alpha", "tests"):
-            np.testing.assert_array_equal(shared[rate][what], ref[what])
-    np.testing.assert_array_equal(shared[2]["image"], two["image"])
+            np.testing.assert_array_equal(getattr(shared[rate], what), getattr(ref, what))
+    np.testing.assert_array_equal(shared[2].image, two.image)
 
 
 def test_pass_keys_hold_the_bound_statics_only():

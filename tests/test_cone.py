@@ -329,10 +329,10 @@ def test_cone_render_is_close_to_the_ray_traced_reference(coverage, bound):
     0.013, rays5 0.040 (its rule drops 1-hit fragments), the reference's seed-to-seed 0.008."""
     ref = e2e_render(method="ray", rate=8)
     out = e2e_render(method="cone", rate=2, coverage=coverage)
-    img, alpha = out["image"], out["alpha"]
+    img, alpha = out.image, out.alpha
     assert np.isfinite(img).all() and img.shape == (32, 32, 3)
     assert alpha.min() >= 0.0 and alpha.max() <= 1.0 and alpha.max() > 0.3
-    assert out["status"]["samples"] == 32 * 32 * 4
-    assert out["counters"]["node_tests_per_pixel"] > 0
-    mad = np.abs(np.clip(img, 0, 1) - np.clip(ref["image"], 0, 1)).mean()
+    assert out.status.samples == 32 * 32 * 4
+    assert out.counters["node_tests_per_pixel"] > 0
+    mad = np.abs(np.clip(img, 0, 1) - np.clip(ref.image, 0, 1)).mean()
     assert mad < bound, mad

@@ -253,19 +253,19 @@ def test_mask_composite_and_chord_points_end_to_end():
     at = e2e_render(**base)
     mask = e2e_render(**base, composite="mask")
     both = e2e_render(**base, composite="mask", cone_points="chord")
-    np.testing.assert_array_equal(at["alpha"], mask["alpha"])
+    np.testing.assert_array_equal(at.alpha, mask.alpha)
     # chord points move each fragment's depth (its nearest point), so AT compresses and the
     # exact cut-off culls slightly differently: alpha changes a little, not systematically
-    assert np.abs(at["alpha"] - both["alpha"]).mean() < 0.01
-    assert not np.array_equal(at["image"], mask["image"])
+    assert np.abs(at.alpha - both.alpha).mean() < 0.01
+    assert not np.array_equal(at.image, mask.image)
     for out in (mask, both):
-        assert np.isfinite(out["image"]).all()
-    errs = [_mad(x["image"], ref["image"]) for x in (at, mask, both)]
+        assert np.isfinite(out.image).all()
+    errs = [_mad(x.image, ref.image) for x in (at, mask, both)]
     assert max(errs) < 0.025, errs
     assert errs[2] <= errs[0] * 1.1, errs
     # chord points: every fragment shaded at 4 points, so at least as many shadow rays
-    assert both["counters"]["shadow_rays"] >= at["counters"]["shadow_rays"]
-    assert E2E["image"]["width"] == at["image"].shape[1]
+    assert both.counters["shadow_rays"] >= at.counters["shadow_rays"]
+    assert E2E["image"]["width"] == at.image.shape[1]
 
 
 def test_frag_vis_only_when_the_mask_composite_is_asked_for():
@@ -296,5 +296,5 @@ def test_mask_composite_works_with_the_five_ray_coverage_too():
     alpha is again AT's, bit for bit."""
     at = e2e_render(method="cone", rate=2, coverage="rays5")
     mask = e2e_render(method="cone", rate=2, coverage="rays5", composite="mask")
-    np.testing.assert_array_equal(at["alpha"], mask["alpha"])
-    assert np.isfinite(mask["image"]).all() and not np.array_equal(at["image"], mask["image"])
+    np.testing.assert_array_equal(at.alpha, mask.alpha)
+    assert np.isfinite(mask.image).all() and not np.array_equal(at.image, mask.image)

@@ -103,10 +103,10 @@ def test_fragment_overflow_reported_in_render_status(name):
     fail_problems(m["problems"])
     want = samples_over_k(name)
     assert want > 50
-    st = m["out"]["status"]
-    flagged = st["fragment_overflow_samples"] + st["culled_beyond_k_samples"]
+    st = m["out"].status
+    flagged = st.fragment_overflow_samples + st.culled_beyond_k_samples
     assert flagged >= want, (st, want)
-    assert flagged <= 2 * st["samples"]
+    assert flagged <= 2 * st.samples
 
 
 @functools.cache

@@ -43,13 +43,13 @@ def test_transparency_extremes_render():
     """tau = 1: every hair is invisible, the image is exactly the background and alpha 0;
     tau = 0: a sample is fully covered or not, alpha is a multiple of 1 / RATE^2."""
     clear = render_case("transparency_1")
-    np.testing.assert_array_equal(clear["alpha"], 0.0)
-    np.testing.assert_array_equal(clear["image"], np.broadcast_to(
-        np.float32(BACKGROUND), clear["image"].shape))
+    np.testing.assert_array_equal(clear.alpha, 0.0)
+    np.testing.assert_array_equal(clear.image, np.broadcast_to(
+        np.float32(BACKGROUND), clear.image.shape))
     opaque = render_case("transparency_0")
-    steps = opaque["alpha"] * RATE * RATE
+    steps = opaque.alpha * RATE * RATE
     np.testing.assert_allclose(steps, np.round(steps), atol=1e-5)
-    assert opaque["alpha"].max() > 0
+    assert opaque.alpha.max() > 0
 
 
 @pytest.mark.skipif(not HAVE_CONE, reason="cone tracer absent")
@@ -57,11 +57,11 @@ def test_cone_render_deterministic_across_runs_and_tile_sizes():
     a = render_case("cone_spread_pixel", "cone")
     b = render_case("cone_spread_pixel", "cone")
     c = render_case("cone_spread_pixel", "cone", tile_pixels=64)
-    assert a["tiles"] == 1 and c["tiles"] == 4
-    assert (a["alpha"] > 0).any()
+    assert a.tiles == 1 and c.tiles == 4
+    assert (a.alpha > 0).any()
     for key in ("image", "alpha", "tests"):
-        np.testing.assert_array_equal(a[key], b[key])
-        np.testing.assert_array_equal(a[key], c[key])
+        np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
+        np.testing.assert_array_equal(getattr(a, key), getattr(c, key))
 
 
 # --- shadows through the renderer's passes -------------------------------------------------------

@@ -172,12 +172,12 @@ def test_render_images_are_identical():
         assert sc.tree.storage == s and sc.bvh["obb_storage"] == s
         outs[s] = driver.render(cfg, sc)
     d, m = outs["derived"], outs["matrix"]
-    assert d["bvh"]["obb_leaves"] == m["bvh"]["obb_leaves"] > 0
-    np.testing.assert_array_equal(d["image"], m["image"])
-    np.testing.assert_array_equal(d["alpha"], m["alpha"])
-    for key, value in d["counters"].items():
-        assert value == pytest.approx(m["counters"][key], rel=1e-4), key
-    assert d["bvh"]["bytes"] < m["bvh"]["bytes"]
+    assert d.bvh["obb_leaves"] == m.bvh["obb_leaves"] > 0
+    np.testing.assert_array_equal(d.image, m.image)
+    np.testing.assert_array_equal(d.alpha, m.alpha)
+    for key, value in d.counters.items():
+        assert value == pytest.approx(m.counters[key], rel=1e-4), key
+    assert d.bvh["bytes"] < m.bvh["bytes"]
 
 
 def test_derived_tree_shares_the_render_prims():

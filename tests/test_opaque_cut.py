@@ -174,8 +174,8 @@ def test_rendered_opaque_image_is_bit_identical_with_and_without_the_cut(monkeyp
     monkeypatch.setattr(stages, "ray_trace_pass",
                         functools.partial(raytrace.ray_trace_pass, opaque_cut=False))
     ref = driver.render(cfg, scene)
-    np.testing.assert_array_equal(cut["image"], ref["image"])
-    np.testing.assert_array_equal(cut["alpha"], ref["alpha"])
-    assert 0.05 < ref["alpha"].mean() < 0.95
+    np.testing.assert_array_equal(cut.image, ref.image)
+    np.testing.assert_array_equal(cut.alpha, ref.alpha)
+    assert 0.05 < ref.alpha.mean() < 0.95
     # A sparse groom (few hairs behind one another): a small saving, but a saving.
-    assert cut["counters"]["node_tests_per_pixel"] < ref["counters"]["node_tests_per_pixel"]
+    assert cut.counters["node_tests_per_pixel"] < ref.counters["node_tests_per_pixel"]

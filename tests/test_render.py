@@ -40,40 +40,40 @@ def rendered(variant="aabb", tile_pixels=0, plain=False, seed=0):
 
 def test_image_is_finite_and_shows_hair_over_background():
     out = rendered()
-    img, alpha = out["image"], out["alpha"]
+    img, alpha = out.image, out.alpha
     assert img.shape == (20, 20, 3) and np.isfinite(img).all() and (img >= 0).all()
     assert ((alpha >= 0) & (alpha <= 1)).all()
     assert 0.05 < alpha.mean() < 0.95  # auto framing puts hair and background in view
     bg = alpha < 1e-6
     np.testing.assert_allclose(img[bg], np.broadcast_to([0.2, 0.3, 0.4], img[bg].shape),
                                rtol=1e-6)
-    assert out["counters"]["node_tests_per_pixel"] > out["counters"]["prim_tests_per_pixel"] > 0
-    assert set(out["timings"]) >= {"trace", "transmittance", "shading", "total", "compile",
+    assert out.counters["node_tests_per_pixel"] > out.counters["prim_tests_per_pixel"] > 0
+    assert set(out.timings) >= {"trace", "transmittance", "shading", "total", "compile",
                                    "prepare", "wall"}
-    assert out["timings"]["prepare"] == 0.0  # the scene was prepared before the render
+    assert out.timings["prepare"] == 0.0  # the scene was prepared before the render
 
 
 def test_aabb_and_hybrid_give_the_same_image_with_fewer_tests():
     a, h = rendered("aabb"), rendered("hybrid")
-    np.testing.assert_allclose(a["image"], h["image"], rtol=1e-6, atol=1e-7)
-    assert h["counters"]["prim_tests_per_pixel"] < a["counters"]["prim_tests_per_pixel"]
-    assert h["bvh"]["obb_leaves"] > 0 and a["bvh"]["obb_leaves"] == 0
+    np.testing.assert_allclose(a.image, h.image, rtol=1e-6, atol=1e-7)
+    assert h.counters["prim_tests_per_pixel"] < a.counters["prim_tests_per_pixel"]
+    assert h.bvh["obb_leaves"] > 0 and a.bvh["obb_leaves"] == 0
 
 
 def test_deterministic_across_runs_and_tile_sizes():
     a = rendered()
     again = driver.render(cfg(bvh="aabb"), scene("aabb"))
-    np.testing.assert_array_equal(a["image"], again["image"])
+    np.testing.assert_array_equal(a.image, again.image)
     tiled = rendered(tile_pixels=100)  # rounded up to 128 pixels: 4 tiles, the last padded
-    assert tiled["tiles"] == 4 and a["tiles"] == 1
-    np.testing.assert_array_equal(a["image"], tiled["image"])
-    np.testing.assert_array_equal(a["tests"], tiled["tests"])
+    assert tiled.tiles == 4 and a.tiles == 1
+    np.testing.assert_array_equal(a.image, tiled.image)
+    np.testing.assert_array_equal(a.tests, tiled.tests)
     other_seed = rendered(seed=1)
-    assert not np.array_equal(a["image"], other_seed["image"])
+    assert not np.array_equal(a.image, other_seed.image)
 
 
 def test_lane_pool_matches_the_plain_vmapped_loop():
-    np.testing.assert_array_equal(rendered()["image"], rendered(plain=True)["image"])
+    np.testing.assert_array_equal(rendered().image, rendered(plain=True).image)
 
 
 def test_no_self_shadowing_acne():
@@ -118,7 +118,7 @@ def test_cli_render_writes_exr_png_json(tmp_path, capsys):
     assert meta["config"]["render"]["rate"] == 2 and meta["bvh"]["nodes"] > 0
     assert meta["rays_per_second"] > 0
     img = read_exr(tmp_path / "straight.exr")
-    np.testing.assert_array_equal(img, rendered()["image"])
+    np.testing.assert_array_equal(img, rendered().image)
     assert (tmp_path / "straight.png").stat().st_size > 0
 
 
@@ -149,15 +149,15 @@ def test_two_host_devices_give_the_same_image(tmp_path):
         from test_render import cfg
         from hairjax.render import driver
         out = driver.render(cfg(bvh="aabb"))
-        assert out["devices"] == 2, jax.devices()
-        t = out["timings"]  # no scene given: the render prepared it, and says how long it took
+        assert out.devices == 2, jax.devices()
+        t = out.timings  # no scene given: the render prepared it, and says how long it took
         assert 0 < t["prepare"] and t["prepare"] + t["compile"] + t["total"] <= t["wall"], t
-        np.save({str(tmp_path / "img.npy")!r}, out["image"])
+        np.save({str(tmp_path / "img.npy")!r}, out.image)
     """)
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
            "JAX_PLATFORMS": "cpu"}
     subprocess.run([sys.executable, "-c", script], check=True, env=env, timeout=600)
-    np.testing.assert_array_equal(np.load(tmp_path / "img.npy"), rendered()["image"])
+    np.testing.assert_array_equal(np.load(tmp_path / "img.npy"), rendered().image)
 
 
 def test_fragments_is_a_pytree_whose_absent_fields_are_structure_not_leaves():

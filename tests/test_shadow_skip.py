@@ -104,5 +104,5 @@ def test_render_uses_the_config_value():
     exact = driver.render(c, s)
     skipping = driver.render(dataclasses.replace(
         c, render=dataclasses.replace(c.render, shadow_min_weight=0.05)), s)
-    assert 0 < skipping["counters"]["shadow_rays"] < exact["counters"]["shadow_rays"]
-    np.testing.assert_allclose(skipping["image"], exact["image"], atol=0.2)
+    assert 0 < skipping.counters["shadow_rays"] < exact.counters["shadow_rays"]
+    np.testing.assert_allclose(skipping.image, exact.image, atol=0.2)

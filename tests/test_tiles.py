@@ -70,10 +70,10 @@ def test_a_small_budget_renders_in_more_tiles_with_the_same_image():
     scene = driver.prepare(cfg())
     whole = driver.render(cfg(), scene)
     tiled = driver.render(cfg(memory_budget_mb=1), scene)
-    assert whole["tiles"] == 1 < tiled["tiles"]
-    assert tiled["tile_pixels"] < whole["tile_pixels"]
-    np.testing.assert_array_equal(whole["image"], tiled["image"])
-    np.testing.assert_array_equal(whole["alpha"], tiled["alpha"])
+    assert whole.tiles == 1 < tiled.tiles
+    assert tiled.tile_pixels < whole.tile_pixels
+    np.testing.assert_array_equal(whole.image, tiled.image)
+    np.testing.assert_array_equal(whole.alpha, tiled.alpha)
 
 
 @pytest.mark.parametrize("devices", [1, 2, 4])
@@ -99,9 +99,9 @@ def test_one_tile_or_three_padded_ones_render_the_same_bits():
     scene = driver.prepare(cfg())
     one = driver.render(cfg(tile_pixels=480), scene)
     three = driver.render(cfg(tile_pixels=192), scene)
-    assert one["tiles"] == 1 and three["tiles"] == 3
-    np.testing.assert_array_equal(one["image"], three["image"])
-    np.testing.assert_array_equal(one["tests"], three["tests"])
+    assert one.tiles == 1 and three.tiles == 3
+    np.testing.assert_array_equal(one.image, three.image)
+    np.testing.assert_array_equal(one.tests, three.tests)
 
 
 def test_cone_tiles_render_the_same_bits():
@@ -111,10 +111,10 @@ def test_cone_tiles_render_the_same_bits():
     scene = driver.prepare(c())
     one = driver.render(c(tile_pixels=480), scene)
     three = driver.render(c(tile_pixels=192), scene)
-    assert one["tiles"] == 1 and three["tiles"] == 3
-    assert one["alpha"].max() > 0.1  # hair in view
-    np.testing.assert_array_equal(one["image"], three["image"])
-    np.testing.assert_array_equal(one["tests"], three["tests"])
+    assert one.tiles == 1 and three.tiles == 3
+    assert one.alpha.max() > 0.1  # hair in view
+    np.testing.assert_array_equal(one.image, three.image)
+    np.testing.assert_array_equal(one.tests, three.tests)
 
 
 @pytest.mark.parametrize("devices", [1, 2])

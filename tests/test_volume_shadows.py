@@ -175,14 +175,14 @@ def test_volume_render_runs_and_stays_close_to_ray_shadows():
     builds = len(vs._BUILDS)
     vol = driver.render(cfg(shadows="volume", shadow_grid=32), scene())
     again = driver.render(cfg(shadows="volume", shadow_grid=32), scene())
-    assert len(vs._BUILDS) <= builds + 1 and again["shadow_volume"]["compile"] < 1.0
-    np.testing.assert_array_equal(vol["image"], again["image"])
-    img = vol["image"]
+    assert len(vs._BUILDS) <= builds + 1 and again.shadow_volume["compile"] < 1.0
+    np.testing.assert_array_equal(vol.image, again.image)
+    img = vol.image
     assert np.isfinite(img).all() and (img >= 0).all()
-    assert vol["counters"]["shadow_rays"] == 0 < rays["counters"]["shadow_rays"]
-    assert vol["shadow_volume"]["bytes"] > 32 * 32 * 33 * 4
-    np.testing.assert_array_equal(vol["alpha"], rays["alpha"])
-    a, b = (np.clip(x["image"], 0, 1) for x in (rays, vol))
+    assert vol.counters["shadow_rays"] == 0 < rays.counters["shadow_rays"]
+    assert vol.shadow_volume["bytes"] > 32 * 32 * 33 * 4
+    np.testing.assert_array_equal(vol.alpha, rays.alpha)
+    a, b = (np.clip(x.image, 0, 1) for x in (rays, vol))
     rms = np.sqrt(np.mean((a - b) ** 2))
     assert 1e-4 < rms < 0.03, rms
 

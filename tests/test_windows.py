@@ -52,11 +52,11 @@ def test_a_pixel_subset_renders_the_same_bits_as_the_whole_frame():
     full = driver.render(cfg, scene)
     ids = sample_windows(32, 24, 4, 3, margin=1, seed=1).pixel_ids()
     part = driver.render(cfg, scene, pixels=ids)
-    assert part["image"].shape == (ids.size, 3) and part["tests"].shape == (ids.size, 2)
-    np.testing.assert_array_equal(part["image"], full["image"].reshape(-1, 3)[ids])
-    np.testing.assert_array_equal(part["alpha"], full["alpha"].reshape(-1)[ids])
-    np.testing.assert_array_equal(part["tests"], full["tests"].reshape(-1, 2)[ids])
-    assert full["image"][..., 0].max() > 0  # hair in view: the check compares something
+    assert part.image.shape == (ids.size, 3) and part.tests.shape == (ids.size, 2)
+    np.testing.assert_array_equal(part.image, full.image.reshape(-1, 3)[ids])
+    np.testing.assert_array_equal(part.alpha, full.alpha.reshape(-1)[ids])
+    np.testing.assert_array_equal(part.tests, full.tests.reshape(-1, 2)[ids])
+    assert full.image[..., 0].max() > 0  # hair in view: the check compares something
     with pytest.raises(ValueError, match="pixels must be"):
         driver.render(cfg, scene, pixels=[32 * 24])
 

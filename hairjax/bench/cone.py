@@ -102,11 +102,11 @@ def run_one(cfg, scene, label, log, repeat=1, progress=False):
     t0 = time.perf_counter()
     out = render(cfg, scene, progress=progress)
     wall = time.perf_counter() - t0
-    tm = out["timings"]
+    tm = out.timings
     for _ in range(repeat - 1):  # the fastest of `repeat` renders (compiled once, then cached)
         again = render(cfg, scene)
-        if again["timings"]["total"] < tm["total"]:
-            tm = {**again["timings"], "compile": tm["compile"]}
+        if again.timings["total"] < tm["total"]:
+            tm = {**again.timings, "compile": tm["compile"]}
     row = {
         "label": label,
         "method": cfg.render.method,
@@ -121,15 +121,15 @@ def run_one(cfg, scene, label, log, repeat=1, progress=False):
         "shading": tm["shading"],
         "compile": tm["compile"],
         "wall": wall,
-        "node_tests_per_pixel": out["counters"]["node_tests_per_pixel"],
-        "prim_tests_per_pixel": out["counters"]["prim_tests_per_pixel"],
-        "overflow_samples": out["status"]["fragment_overflow_samples"],
-        "samples": out["status"]["samples"],
+        "node_tests_per_pixel": out.counters["node_tests_per_pixel"],
+        "prim_tests_per_pixel": out.counters["prim_tests_per_pixel"],
+        "overflow_samples": out.status.fragment_overflow_samples,
+        "samples": out.status.samples,
     }
     log(f"# {label}: {tm['total']:.2f} s (+{tm['compile']:.1f} s compile), "
         f"{row['node_tests_per_pixel']:.0f} node / {row['prim_tests_per_pixel']:.1f} prim "
         f"tests per pixel")
-    return row, out["image"]
+    return row, out.image
 
 
 def main(argv=None) -> int:

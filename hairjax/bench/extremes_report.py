@@ -75,7 +75,7 @@ def run_case(case, slow):
         row.update(render="finite" if not m["problems"] else "BAD",
                    hair_pixels=m["hair_pixels"],
                    overflow_samples=m["overflow_samples"]
-                   + m["out"]["status"].get("culled_beyond_k_samples", 0))
+                   + m["out"].status.culled_beyond_k_samples)
         if m["problems"]:
             row["problems"]["render"] = m["problems"]
     else:

@@ -64,9 +64,9 @@ def run_job(name, path, sets, lanes):
     first = time.perf_counter() - t0
     out = driver.render(cfg, scene)
     return {"job": name, "lanes": lanes, "segments": int(scene.prims.radius.shape[0]),
-            "prepare_s": prep, "first_s": first, "steady_s": out["timings"]["total"],
-            "phases_s": {k: out["timings"][k] for k in ("trace", "transmittance", "shading")},
-            "node_tests_per_pixel": out["counters"]["node_tests_per_pixel"]}
+            "prepare_s": prep, "first_s": first, "steady_s": out.timings["total"],
+            "phases_s": {k: out.timings[k] for k in ("trace", "transmittance", "shading")},
+            "node_tests_per_pixel": out.counters["node_tests_per_pixel"]}
 
 
 def write(out_dir: Path, rows, notes, device):

@@ -121,15 +121,15 @@ def hairjax_render(cfg, scene, repeat):
     from hairjax.render.driver import render
 
     runs = [render(cfg, scene) for _ in range(repeat)]
-    tm = lambda k: med(r["timings"][k] for r in runs)
-    return {"seconds": tm("total"), "compile_s": runs[0]["timings"]["compile"],
+    tm = lambda k: med(r.timings[k] for r in runs)
+    return {"seconds": tm("total"), "compile_s": runs[0].timings["compile"],
             "trace_s": tm("trace"), "transmittance_s": tm("transmittance"),
             "shading_s": tm("shading"),
-            "primary_rps": med(r["rays_per_second"] for r in runs),
-            "total_rps": med(r["total_rays_per_second"] for r in runs),
-            "samples": runs[0]["status"]["samples"],
-            "shadow_rays": runs[0]["counters"]["shadow_rays"],
-            "alpha": runs[0]["alpha"]}
+            "primary_rps": med(r.rays_per_second for r in runs),
+            "total_rps": med(r.total_rays_per_second for r in runs),
+            "samples": runs[0].status.samples,
+            "shadow_rays": runs[0].counters["shadow_rays"],
+            "alpha": runs[0].alpha}
 
 
 # ---------------------------------------------------------------- Mitsuba

@@ -133,7 +133,7 @@ def profile_render(cfg, repeat: int = 3) -> tuple[dict, dict]:
             (trace,) = Path(tmp).rglob("perfetto_trace.json.gz")
             with gzip.open(trace, "rt") as f:
                 runs.append(exclusive_times(json.load(f)["traceEvents"]))
-    return median_times(runs), out["timings"]
+    return median_times(runs), out.timings
 
 
 def main(argv=None) -> int:

@@ -67,17 +67,17 @@ def measure(args, size, variant, cutoff):
     med = lambda f: statistics.median(f(r) for r in runs)
     return {
         "size": size, "variant": variant, "cutoff": cutoff, "rate": args.rate,
-        "devices": runs[0]["devices"],
-        "primary_rays_per_s": med(lambda r: r["rays_per_second"]),
-        "total_rays_per_s": med(lambda r: r["total_rays_per_second"]),
-        "trace_s": med(lambda r: r["timings"]["trace"]),
-        "transmittance_s": med(lambda r: r["timings"]["transmittance"]),
-        "shading_s": med(lambda r: r["timings"]["shading"]),
-        "total_s": med(lambda r: r["timings"]["total"]),
-        "compile_s": runs[0]["timings"]["compile"],
-        "node_tests_per_pixel": runs[0]["counters"]["node_tests_per_pixel"],
-        "prim_tests_per_pixel": runs[0]["counters"]["prim_tests_per_pixel"],
-        "bvh_bytes": runs[0]["bvh"]["bytes"],
+        "devices": runs[0].devices,
+        "primary_rays_per_s": med(lambda r: r.rays_per_second),
+        "total_rays_per_s": med(lambda r: r.total_rays_per_second),
+        "trace_s": med(lambda r: r.timings["trace"]),
+        "transmittance_s": med(lambda r: r.timings["transmittance"]),
+        "shading_s": med(lambda r: r.timings["shading"]),
+        "total_s": med(lambda r: r.timings["total"]),
+        "compile_s": runs[0].timings["compile"],
+        "node_tests_per_pixel": runs[0].counters["node_tests_per_pixel"],
+        "prim_tests_per_pixel": runs[0].counters["prim_tests_per_pixel"],
+        "bvh_bytes": runs[0].bvh["bytes"],
     }
 
 

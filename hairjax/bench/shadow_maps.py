@@ -28,8 +28,8 @@ from hairjax.render.driver import prepare, render
 
 def _run(cfg, scene, repeat):
     outs = [render(cfg, scene) for _ in range(repeat + 1)][1:]  # the first compiles
-    trans = statistics.median(o["timings"]["transmittance"] for o in outs)
-    build = statistics.median(o["shadow_volume"]["build"] for o in outs)
+    trans = statistics.median(o.timings["transmittance"] for o in outs)
+    build = statistics.median(o.shadow_volume["build"] for o in outs)
     return outs[-1], trans, build
 
 
@@ -57,8 +57,8 @@ def main(argv=None) -> int:
     print(f"# {args.config} {cfg.image.width}x{cfg.image.height} {r.method} {r.rate}x{r.rate}, "
           f"{scene.bvh['leaves']} segments, {len(cfg.lights)} lights, median of {args.repeat}")
     ref, t_rays, _ = _run(cfg, scene, args.repeat)
-    rays = ref["counters"]["shadow_rays"]
-    print(f"# shadow rays: {rays}, {ref['counters']['shadow_node_tests'] / max(rays, 1):.1f} "
+    rays = ref.counters["shadow_rays"]
+    print(f"# shadow rays: {rays}, {ref.counters['shadow_node_tests'] / max(rays, 1):.1f} "
           f"node visits per ray")
     print("| shadows | RMS vs rays % | transmittance s | x rays | build s | lookup s | "
           "visits/texel | map MiB |")
@@ -79,9 +79,9 @@ def main(argv=None) -> int:
             maps, _ = avsm.prepare_maps(scene.tree, scene.prims, scene.lights,
                                         c.render.avsm_resolution, c.render.avsm_nodes)
             vis = f"{int(maps.visits[0]) / (maps.depth.shape[0] * maps.resolution ** 2):.0f}"
-        print(f"| {label} | {rms_percent(out['image'], ref['image']):.2f} | {t:.3f} | "
+        print(f"| {label} | {rms_percent(out.image, ref.image):.2f} | {t:.3f} | "
               f"{t / t_rays:.2f} | {build:.3f} | {t - build:.3f} | {vis} | "
-              f"{out['shadow_volume']['bytes'] / 2**20:.1f} |", flush=True)
+              f"{out.shadow_volume['bytes'] / 2**20:.1f} |", flush=True)
     return 0
 
 

@@ -55,22 +55,22 @@ def base_config(args):
 
 def run_one(cfg, scene, label, log, repeat):
     out = render(cfg, scene)
-    tm = out["timings"]
+    tm = out.timings
     for _ in range(repeat - 1):  # the fastest of `repeat` (compiled once, then cached)
         again = render(cfg, scene)
-        if again["timings"]["total"] < tm["total"]:
-            tm = {**again["timings"], "compile": tm["compile"]}
+        if again.timings["total"] < tm["total"]:
+            tm = {**again.timings, "compile": tm["compile"]}
     r = cfg.render
     row = {"label": label, "method": r.method, "rate": r.rate, "shadows": r.shadows,
            "grid": r.shadow_grid if r.shadows == "volume" else None,
            "trace": tm["trace"], "transmittance": tm["transmittance"], "shading": tm["shading"],
            "total": tm["total"], "compile": tm["compile"],
-           "shadow_rays": out["counters"]["shadow_rays"],
-           "volume_build": out["shadow_volume"]["build"],
-           "volume_mib": out["shadow_volume"]["bytes"] / 2**20}
+           "shadow_rays": out.counters["shadow_rays"],
+           "volume_build": out.shadow_volume["build"],
+           "volume_mib": out.shadow_volume["bytes"] / 2**20}
     log(f"# {label}: trace {tm['trace']:.2f} s, transmittance {tm['transmittance']:.2f} s, "
         f"shading {tm['shading']:.2f} s (+{tm['compile']:.1f} s compile)")
-    return row, out["image"]
+    return row, out.image
 
 
 def main(argv=None) -> int:

@@ -23,6 +23,7 @@ import numpy as np
 
 from hairjax.paths import cache_dir
 from hairjax.render.output import write_outputs
+from hairjax.render.result import RenderResult
 
 __all__ = ["RenderCache", "code_fingerprint", "default_cache_dir", "environment", "render_key"]
 
@@ -117,11 +118,9 @@ class RenderCache:
             return None
         return {"meta": meta, **arrays}
 
-    def put(self, key: str, result: dict, meta: dict) -> Path:
-        extra = {"A": result["alpha"],
-                 "node_tests": result["tests"][..., 0].astype(np.float32),
-                 "prim_tests": result["tests"][..., 1].astype(np.float32)}
-        paths = write_outputs(self.root, key, result["image"], meta, extra)
+    def put(self, key: str, result: RenderResult, meta: dict) -> Path:
+        """Store ``result``'s EXR (RGB and ``result.channels()``), PNG and ``meta`` as JSON."""
+        paths = write_outputs(self.root, key, result.image, meta, result.channels())
         return Path(paths["exr"])
 
 

@@ -272,14 +272,15 @@ class Runner:
             else:
                 result = driver.render(cfg, self.prepared(scene, bvh), progress=self.progress,
                                        pixels=wins.pixel_ids())
-                result.update({k: wins.mosaic(result[k]) for k in ("image", "alpha", "tests")})
+                result = dataclasses.replace(result, **{k: wins.mosaic(v)
+                                                        for k, v in result.arrays().items()})
             self.render_seconds += time.perf_counter() - t0
             self.counts["rendered"] += 1
-            meta = {k: v for k, v in result.items() if k not in ("image", "alpha", "tests")}
+            meta = result.meta()
             meta.update(config=cfg.to_dict(), frame=frame, environment=environment(),
                         created=time.strftime("%Y-%m-%dT%H:%M:%S"))
             exr = self.cache.put(key, result, meta)
-            r = self._record(key, cfg, meta, False, exr, result)
+            r = self._record(key, cfg, meta, False, exr, result.arrays())
         self.log(f"{what}: {r.seconds:.2f} s" + (" (cached)" if r.cached else ""))
         info = self.scene_info(scene)
         info["strands"], info["segments"] = r.strands, int(r.bvh_stats["leaves"])

@@ -22,6 +22,7 @@ from hairjax.render import compiled as compiled_passes
 from hairjax.render import stages
 from hairjax.render.avsm import prepare_maps
 from hairjax.render.prepare import Scene, prepare
+from hairjax.render.result import RenderResult, Status
 from hairjax.render.tiles import (
     pixel_mean,
     pixel_rows,
@@ -32,8 +33,9 @@ from hairjax.render.tiles import (
 )
 from hairjax.render.volume_shadows import prepare_volumes
 
-# prepare and Scene are part of the entry point: prepare once, render many configs of it.
-__all__ = ["Scene", "compile_stats", "prepare", "render"]
+# prepare and Scene are part of the entry point (prepare once, render many configs of it),
+# RenderResult and Status what it returns.
+__all__ = ["RenderResult", "Scene", "Status", "compile_stats", "prepare", "render"]
 
 
 def _spread(trace, transmit, shade, devices):
@@ -85,9 +87,10 @@ class _Clock:
 
 
 def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=False,
-           pixels=None) -> dict:
-    """Render ``cfg``; returns image [H, W, 3] linear, alpha [H, W], per-pixel test counts
-    [H, W, 2] (node box tests, primitive tests of the primary samples), timings and status.
+           pixels=None) -> RenderResult:
+    """Render ``cfg``: the image [H, W, 3] linear, alpha [H, W], per-pixel test counts
+    [H, W, 2] (node box tests, primitive tests of the primary samples), timings, counters and
+    status, as a :class:`~hairjax.render.result.RenderResult`.
 
     ``pixels`` (int [P], frame pixel ids ``py * width + px``): render only those pixels of the
     frame; image, alpha and tests are then rows [P, 3], [P], [P, 2] in that order. A pixel's
@@ -175,36 +178,32 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
     seconds = sum(clock.times.values())
     samples = total * spp
     shape = (height, width) if frame_ids is None else (total,)
-    return {
-        "image": image.reshape(*shape, 3),
-        "alpha": alpha.reshape(shape),
-        "tests": tests.reshape(*shape, 2),
-        # prepare: the scene set-up and BVH build when no scene was given (else 0); wall: all
-        "timings": {**clock.times, "total": seconds, "compile": t_compile, "prepare": t_prepare,
-                    "wall": time.perf_counter() - t_start, "cpu": clock.cpu},
-        "counters": {
+    return RenderResult(
+        image=image.reshape(*shape, 3),
+        alpha=alpha.reshape(shape),
+        tests=tests.reshape(*shape, 2),
+        timings={**clock.times, "total": seconds, "compile": t_compile, "prepare": t_prepare,
+                 "wall": time.perf_counter() - t_start, "cpu": clock.cpu},
+        counters={
             "node_tests_per_pixel": float(tests[:, 0].mean()),
             "prim_tests_per_pixel": float(tests[:, 1].mean()),
             "shadow_node_tests": int(shadow_tests[0]),
             "shadow_prim_tests": int(shadow_tests[1]),
             "shadow_rays": int(shadow_tests[2]),
         },
-        # overflow: a hit found the k-list full (it reached AT only); culled: the exact cut-off
-        # culled a node entered beyond the k-th hit (its hits, if any, reached neither)
-        "status": {"fragment_overflow_samples": overflow, "culled_beyond_k_samples": culled,
-                   "samples": samples},
-        "rays_per_second": samples / max(clock.times["trace"], 1e-9),
-        "total_rays_per_second": (samples + int(shadow_tests[2]))
+        status=Status(fragment_overflow_samples=overflow, culled_beyond_k_samples=culled,
+                      samples=samples),
+        rays_per_second=samples / max(clock.times["trace"], 1e-9),
+        total_rays_per_second=(samples + int(shadow_tests[2]))
         / max(clock.times["trace"] + clock.times["transmittance"], 1e-9),
-        "tiles": len(starts),
-        "shadow_volume": {**vol_times, "bytes": 0 if r.shadows == "rays" else
-                          shadow_src.nbytes()},  # seconds: inside timings' compile/transmittance
-        "devices": len(devices),
-        "tile_pixels": per_tile,
-        "tile_samples": capacity,
-        "bvh": scene.bvh,
-        "strands": scene.num_strands,
-    }
+        tiles=len(starts),
+        shadow_volume={**vol_times, "bytes": 0 if r.shadows == "rays" else shadow_src.nbytes()},
+        devices=len(devices),
+        tile_pixels=per_tile,
+        tile_samples=capacity,
+        bvh=scene.bvh,
+        strands=scene.num_strands,
+    )
 
 
 def _progress(total, enabled, desc):

@@ -49,17 +49,15 @@ def measure_render(name, method=None, fov=None):
     method = method or CASE[name].render
     out = render_case(name, method, fov=fov)
     probs = []
-    for key in ("image", "alpha", "tests"):
-        bad = np.size(out[key]) - int(np.isfinite(out[key]).sum())
+    for key, v in out.arrays().items():
+        bad = np.size(v) - int(np.isfinite(v).sum())
         if bad:
             probs.append(f"{key} has {bad} non-finite values")
-    img, alpha = out["image"], out["alpha"]
+    img, alpha = out.image, out.alpha
     if (img < 0).any():
         probs.append("negative image values")
     if ((alpha < 0) | (alpha > 1)).any():
         probs.append(f"alpha outside [0, 1]: {alpha.min()} .. {alpha.max()}")
-    if "fragment_overflow_samples" not in out["status"]:
-        probs.append("no fragment_overflow_samples in status")
     return {"problems": probs, "alpha_mean": float(np.mean(alpha)),
             "hair_pixels": int((alpha > 0).sum()), "out": out,
-            "overflow_samples": out["status"].get("fragment_overflow_samples")}
+            "overflow_samples": out.status.fragment_overflow_samples}
