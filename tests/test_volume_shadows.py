@@ -191,7 +191,7 @@ def test_config_fields_and_errors():
     c = cfg(shadows="volume")
     assert c.render.shadows == "volume" and c.render.shadow_grid == 128
     with pytest.raises(ConfigError, match=r'render\.shadows = "bogus": must be one of "rays", '
-                                          r'"volume"$'):
+                                          r'"volume", "avsm"$'):
         cfg(shadows="bogus")
     with pytest.raises(ConfigError, match=r"render\.shadow_grid = 2: must be an integer"):
         cfg(shadow_grid=2)
