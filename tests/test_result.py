@@ -55,3 +55,13 @@ def test_channels_are_alpha_and_the_test_counts_as_float32():
 def test_lost_any_counts_overflow_and_culled_samples():
     assert not result().status.lost_any()
     assert result(overflow=1).status.lost_any() and result(culled=1).status.lost_any()
+
+
+def test_capacities_are_the_configs_static_sizes():
+    from hairjax.config import config_from_dict
+    from hairjax.render.fragments import Capacities
+
+    cfg = config_from_dict({"render": {"fragments": 12, "at_nodes": 6, "lanes": 64,
+                                       "refill_every": 3}})
+    assert Capacities.of(cfg) == (12, 6, 64, 3)
+    assert Capacities.of(cfg)._fields == ("fragments", "at_nodes", "lanes", "refill_every")

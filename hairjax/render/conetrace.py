@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from hairjax.camera import sample_cones
-from hairjax.render.fragments import Fragments
+from hairjax.render.fragments import Capacities, Fragments
 from hairjax.render.mask import mask_visibility
 from hairjax.traverse.closest import HIT_BUFFER
 from hairjax.traverse.cone import NODES_PER_STEP, cone_kernel, fragment_points
@@ -85,10 +85,10 @@ def cone_trace_pass(tree, prims, cam, px, py, sub, rate, seed, *, k, at_nodes, c
 def cone_trace_fn(cfg, plain: bool = False):
     """``cone_trace_pass`` with the config's constants bound:
     fn(tree, prims, cam, px, py, sub, rate, seed)."""
-    r = cfg.render
+    r, cap = cfg.render, Capacities.of(cfg)
     return functools.partial(
-        cone_trace_pass, k=r.fragments, at_nodes=r.at_nodes, cutoff=r.cutoff,
+        cone_trace_pass, k=cap.fragments, at_nodes=cap.at_nodes, cutoff=r.cutoff,
         factor=r.cutoff_factor, coverage=r.coverage, coverage_rule=r.coverage_rule,
-        q=r.shading_points, lanes=r.lanes, refill_every=r.refill_every, plain=plain,
+        q=r.shading_points, lanes=cap.lanes, refill_every=cap.refill_every, plain=plain,
         points=r.cone_points, composite=r.composite,
     )

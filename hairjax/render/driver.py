@@ -21,6 +21,7 @@ from hairjax.config import Config
 from hairjax.render import compiled as compiled_passes
 from hairjax.render import stages
 from hairjax.render.avsm import prepare_maps
+from hairjax.render.fragments import Capacities
 from hairjax.render.prepare import Scene, prepare
 from hairjax.render.result import RenderResult, Status
 from hairjax.render.tiles import (
@@ -116,8 +117,9 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
     capacity = tile_samples(cfg, per_tile, spp, points_per_fragment, len(devices))
     starts = list(range(0, total, per_tile))
     background = jnp.asarray(cfg.image.background, jnp.float32)
-    transmit = functools.partial(stages.transmit, threshold=r.shadow_threshold, lanes=r.lanes,
-                                 refill_every=r.refill_every, min_weight=r.shadow_min_weight)
+    cap = Capacities.of(cfg)
+    transmit = functools.partial(stages.transmit, threshold=r.shadow_threshold, lanes=cap.lanes,
+                                 refill_every=cap.refill_every, min_weight=r.shadow_min_weight)
     # The transmittance pass's first input: the BVH for shadow rays, or the shadow maps, built
     # here once per render (not per tile); their build counts as transmittance time.
     shadow_src, vol_times = scene.tree, {"compile": 0.0, "build": 0.0}

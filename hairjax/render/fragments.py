@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import NamedTuple
 
 import jax
 
 from hairjax.fragments.at import ATState
 
-__all__ = ["Fragments"]
+__all__ = ["Capacities", "Fragments"]
 
 
 @functools.partial(
@@ -39,3 +40,21 @@ class Fragments:
     culled_full: jax.Array  # [S] int32 nodes culled beyond the k-th hit (cutoff "exact")
     frag_coverage: jax.Array | None = None  # [S, K] float32 cone coverage f (cone only)
     frag_vis: jax.Array | None = None  # [S, K] float32 mask visibility (composite "mask" only)
+
+
+class Capacities(NamedTuple):
+    """The static sizes a render's passes are compiled for, read from the config in one place.
+
+    Each is a Python int (a static argument under jit): a different value is a different
+    compiled program, while the rate, seed and tile contents are runtime inputs.
+    """
+
+    fragments: int  # K: closest fragments kept per sample (``render.fragments``)
+    at_nodes: int  # N: adaptive-transparency nodes per sample (``render.at_nodes``)
+    lanes: int  # lane-pool width of the trace and shadow walks (``render.lanes``)
+    refill_every: int  # steps between lane refills (``render.refill_every``)
+
+    @classmethod
+    def of(cls, cfg) -> Capacities:
+        r = cfg.render
+        return cls(r.fragments, r.at_nodes, r.lanes, r.refill_every)

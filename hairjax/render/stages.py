@@ -13,7 +13,7 @@ from hairjax.config import Config
 from hairjax.fragments import at as atmod
 from hairjax.fragments.at import ATState
 from hairjax.render.avsm import avsm_transmittance_pass
-from hairjax.render.fragments import Fragments
+from hairjax.render.fragments import Capacities, Fragments
 from hairjax.render.passes import shading_pass, transmittance_pass
 from hairjax.render.raytrace import ray_trace_pass
 from hairjax.render.volume_shadows import volume_transmittance_pass
@@ -93,13 +93,13 @@ def shade(prims, lights, frags: Fragments, trans, background, *, shading):
 
 def trace_fn(cfg: Config, plain: bool):
     """(trace pass, Q points per fragment): ``render.method``'s pass with the config's static
-    capacities bound (``fragments`` K, ``at_nodes``, ``lanes``, ``refill_every``) and the
-    cut-off; fn(tree, prims, cam, px, py, sub, rate, seed) -> ``Fragments``."""
-    r = cfg.render
+    ``Capacities`` and cut-off bound; fn(tree, prims, cam, px, py, sub, rate, seed) ->
+    ``Fragments``."""
+    r, cap = cfg.render, Capacities.of(cfg)
     if r.method == "ray":
         return functools.partial(
-            ray_trace_pass, k=r.fragments, at_nodes=r.at_nodes, cutoff=r.cutoff,
-            factor=r.cutoff_factor, lanes=r.lanes, refill_every=r.refill_every, plain=plain,
+            ray_trace_pass, k=cap.fragments, at_nodes=cap.at_nodes, cutoff=r.cutoff,
+            factor=r.cutoff_factor, lanes=cap.lanes, refill_every=cap.refill_every, plain=plain,
         ), 1
     from hairjax.render.conetrace import cone_trace_fn
 
