@@ -6,7 +6,7 @@
     python -m hairjax.bench.profile_passes --quick                  # a tiny groom, seconds
 
 Each XLA:CPU thunk (a fusion, a while loop, a gather) is a profiler event carrying its executable
-(``hlo_module``: ``jit_ray_trace_pass``, ``jit__transmittance``, ...) and its HLO op name. The
+(``hlo_module``: ``jit_ray_trace_pass``, ``jit_transmit``, ...) and its HLO op name. The
 events of one thread nest (a while loop holds its body's fusions), so each op is charged its
 exclusive time: its own span less its children's. Printed per executable: its busy time, summed
 over the device threads, and the ops with the most exclusive time, with calls and microseconds
@@ -40,7 +40,7 @@ from hairjax.render import driver
 
 QUICK = ["scene.scale=0.01", "image.width=32", "image.height=32"]
 # A render pass (its ``timings`` key) and a piece of the name of the executable that runs it.
-PASS_MODULES = {"trace": "trace_pass", "transmittance": "transmittance", "shading": "_shade"}
+PASS_MODULES = {"trace": "trace_pass", "transmittance": "transmit", "shading": "shade"}
 
 
 def exclusive_times(events) -> dict:
