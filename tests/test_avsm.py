@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tiny import BASE, cfg
 
 from hairjax import oracle
 from hairjax.config import LightConfig, config_from_dict
@@ -153,18 +154,6 @@ def test_single_hair_own_segment_and_shadow_integral():
 
 # --- the renderer ---------------------------------------------------------------------------
 
-BASE = {
-    "name": "tiny",
-    "scene": {"procedural": "straight", "scale": 0.02},
-    "image": {"width": 20, "height": 20, "background": [0.2, 0.3, 0.4]},
-    "render": {"method": "ray", "rate": 2, "cutoff": "exact", "lanes": 128},
-}
-
-
-def cfg(**render):
-    raw = json.loads(json.dumps(BASE))
-    raw["render"].update(render)
-    return config_from_dict(raw)
 
 
 def test_avsm_render_runs_and_stays_close_to_ray_shadows():

@@ -7,24 +7,11 @@ import json
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tiny import cfg
 
 from hairjax import cli
-from hairjax.config import config_from_dict
 from hairjax.render import driver, stages
 from hairjax.render.output import read_exr
-
-BASE = {
-    "name": "tiny",
-    "scene": {"procedural": "straight", "scale": 0.02},
-    "image": {"width": 20, "height": 20, "background": [0.2, 0.3, 0.4]},
-    "render": {"method": "ray", "rate": 2, "cutoff": "exact", "lanes": 128},
-}
-
-
-def cfg(**render):
-    raw = json.loads(json.dumps(BASE))
-    raw["render"].update(render)
-    return config_from_dict(raw)
 
 
 @functools.cache
