@@ -1,20 +1,7 @@
 """Shared by the extreme-case tests (tests/test_extremes_*.py): case parameters with their
-marks, one failure listing a check's problems, and the CLI's persistent XLA cache."""
+marks, and one failure listing a check's problems."""
 
-import jax
 import pytest
-
-from hairjax.runtime import enable_compilation_cache
-
-
-def _xla_cache():
-    """The CLI's persistent XLA cache (``runtime.xla_cache_dir``, HAIRJAX_XLA_CACHE=off: none):
-    the cases' kernels and renders compile once across runs of the suite."""
-    if not jax.config.jax_compilation_cache_dir:
-        enable_compilation_cache()
-
-
-_xla_cache()
 
 
 def case_param(case, *extra, check=None, slow=False):

@@ -171,7 +171,8 @@ def test_paper_cutoff_finds_the_nearest_and_only_real_fragments():
         assert set(near.tolist()) <= set(found.tolist())
 
 
-@pytest.mark.parametrize("variant", ["aabb", "hybrid"])
+# the hybrid case is slow: test_traverse and test_obb_storage check its OBB walks for the ray
+@pytest.mark.parametrize("variant", ["aabb", pytest.param("hybrid", marks=pytest.mark.slow)])
 def test_zero_spread_rays5_is_the_ray_walk(variant):
     """tan_half = 0: all 5 spiral rays are the axis ray, f = 1, the same walk as closest-k."""
     trees, prims, _, (o, d, _) = scene()
@@ -224,7 +225,8 @@ def test_zero_spread_analytic_is_the_ray_walk():
             assert min(dist) <= 1.05 * r[e], (i, e)
 
 
-@pytest.mark.parametrize("coverage", ["rays5", "analytic"])
+# analytic is slow: the walk is the same for both coverages, only the leaf test differs
+@pytest.mark.parametrize("coverage", ["rays5", pytest.param("analytic", marks=pytest.mark.slow)])
 def test_hybrid_tree_plain_loop_and_one_node_per_step_give_the_same_fragments(coverage):
     aabb = cone_walk("aabb", coverage)
     hyb = cone_walk("hybrid", coverage)
@@ -323,7 +325,9 @@ def e2e_scene():
     return driver.prepare(config_from_dict(E2E))
 
 
-@pytest.mark.parametrize("coverage,bound", [("analytic", 0.025), ("rays5", 0.06)])
+# analytic is slow: its coverage is checked against the float64 oracle in the fast tests
+@pytest.mark.parametrize("coverage,bound", [pytest.param("analytic", 0.025, marks=pytest.mark.slow),
+                                            ("rays5", 0.06)])
 def test_cone_render_is_close_to_the_ray_traced_reference(coverage, bound):
     """Mean |difference| of clip(image, 0, 1) to the 8x8 ray-traced render. Measured: analytic
     0.013, rays5 0.040 (its rule drops 1-hit fragments), the reference's seed-to-seed 0.008."""

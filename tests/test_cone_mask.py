@@ -243,6 +243,7 @@ def _mad(a, b):
     return float(np.abs(np.clip(a, 0, 1) - np.clip(b, 0, 1)).mean())
 
 
+@pytest.mark.slow  # fast: the five-ray composite below, mask_visibility and chord points alone
 def test_mask_composite_and_chord_points_end_to_end():
     """Against the 8x8 ray-traced render of test_cone's scene: the mask composite keeps AT's
     alpha bit for bit (it only reweights colours), and with or without chord points stays as

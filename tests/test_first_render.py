@@ -14,6 +14,7 @@ import pytest
 from hairjax.bench import first_render as bench
 
 
+@pytest.mark.slow  # two subprocess renders; test_runtime checks the cache's set-up
 def test_a_warm_process_compiles_from_the_cache_the_cold_one_filled(tmp_path, capsys):
     out = tmp_path / "first.json"
     assert bench.main(["--quick", "--json", str(out)]) == 0

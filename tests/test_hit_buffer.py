@@ -71,7 +71,9 @@ def walk(kind, cutoff, buf, plain=False):
     return res, len(calls)
 
 
-@pytest.mark.parametrize(("buf", "plain"), [(3, False), (3, True)], ids=["B3-pool", "B3-plain"])
+# The plain loop is slow: the pool is the renderer's scheduler and flushes the same buffer.
+@pytest.mark.parametrize(("buf", "plain"), [(3, False), pytest.param(3, True, marks=pytest.mark.slow)],
+                         ids=["B3-pool", "B3-plain"])
 @pytest.mark.parametrize("cutoff", ["paper", "exact"])
 @pytest.mark.parametrize("kind", ["ray", "cone"])
 def test_buffered_walk_is_bit_identical_to_the_unbuffered_one(kind, cutoff, buf, plain):

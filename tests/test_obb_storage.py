@@ -140,7 +140,8 @@ def _run(kern):
     return np_tree(jax.jit(lambda: run_pool(kern, R, R, lanes=32, refill_every=3)[0])())
 
 
-@pytest.mark.parametrize("cutoff", ["paper", "exact"])
+# exact is slow: the OBB leaf test is the same under either cut-off rule
+@pytest.mark.parametrize("cutoff", ["paper", pytest.param("exact", marks=pytest.mark.slow)])
 def test_closest_and_shadow_walks_are_identical(cutoff):
     trees, prims, (o, d, _) = scene()
     out = {s: _run(closest_kernel(t, prims, o, d, k=K, cutoff=cutoff)) for s, t in trees.items()}
@@ -161,6 +162,7 @@ def test_cone_fragments_are_identical():
     assert (out["derived"]["frag_prim"][:, 0] >= 0).sum() > R // 6  # (the 0.3 rule drops many)
 
 
+@pytest.mark.slow  # the closest-k, cone and shadow walks are compared bit for bit above
 def test_render_images_are_identical():
     base = {"scene": {"procedural": "straight", "scale": 0.02},
             "image": {"width": 16, "height": 16},

@@ -49,6 +49,7 @@ def test_missing_passes_names_the_dropped_ones():
     assert prof.missing_passes(rows, {**timings, "transmittance": 0.0}) == []
 
 
+@pytest.mark.slow  # a profiled benchmark run; the passes it profiles are tested on their own
 def test_quick_profile_finds_every_pass(tmp_path, capsys):
     out = tmp_path / "prof.json"
     assert prof.main(["--quick", "--top", "3", "--repeat", "2", "--json", str(out)]) == 0

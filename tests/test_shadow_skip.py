@@ -66,7 +66,8 @@ def passes(c, s, min_weight):
     return rgb, alpha, int(counts[2]), hit
 
 
-@pytest.mark.parametrize("method", ["ray", "cone"])
+# ray is slow: both methods choose their shadow points in the same stage (stages.shadow_points)
+@pytest.mark.parametrize("method", [pytest.param("ray", marks=pytest.mark.slow), "cone"])
 def test_skipping_hidden_fragments_changes_nothing_but_the_ray_count(method):
     c = cfg(method=method, rate=2)
     s = scene(opaque=True)

@@ -66,6 +66,7 @@ def test_budget_tiles_are_balanced(devices):
     assert tiles.tile_pixels(c, 9, 4, 2) == 32768
 
 
+@pytest.mark.slow  # fast: tile sizing from the budget above, and the tile-size render tests
 def test_a_small_budget_renders_in_more_tiles_with_the_same_image():
     scene = driver.prepare(cfg())
     whole = driver.render(cfg(), scene)
@@ -93,6 +94,7 @@ def test_tile_order_deals_pixels_to_devices_and_covers_the_image_once(devices):
     assert sorted(seen) == list(range(total))  # every pixel once, padding flagged not real
 
 
+@pytest.mark.slow  # fast twin: test_render's render across tile sizes
 def test_one_tile_or_three_padded_ones_render_the_same_bits():
     # tile_order's padding and scatter back, on this process's device(s); the deal over two
     # devices is tests/test_render.py's subprocess test (one device against two, same bits).
@@ -104,6 +106,7 @@ def test_one_tile_or_three_padded_ones_render_the_same_bits():
     np.testing.assert_array_equal(one.tests, three.tests)
 
 
+@pytest.mark.slow  # fast twin: test_extremes_render's cone render across tile sizes
 def test_cone_tiles_render_the_same_bits():
     # The cone's shading points are recomputed only for the kept fragments, in chunks
     # (``fragments.sparse.map_where``); a fragment's points must not depend on its tile.

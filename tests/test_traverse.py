@@ -178,8 +178,9 @@ def test_shadow_node_visits_per_step_change_no_bit():
     assert (res[1]["tests"][:, 0] > 3 * res[1]["tests"][:, 1]).any()  # many visits per test
 
 
-@pytest.mark.parametrize("variant", ["aabb", "hybrid"])
-@pytest.mark.parametrize("cutoff", ["paper", "exact"])
+# hybrid is slow: the visit loop is the same code for both trees (test_obb_storage checks OBBs)
+@pytest.mark.parametrize("variant", ["aabb", pytest.param("hybrid", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("cutoff", ["paper", pytest.param("exact", marks=pytest.mark.slow)])
 def test_closest_visits_per_step_change_no_bit(variant, cutoff):
     # Several node visits per step, stopping at a leaf whose box is hit, before the step's one
     # cylinder test: the same nodes in the same order with the same cut-offs, so the same lists,
