@@ -13,7 +13,7 @@ renders point to) and draws what they support, each as PNG and PDF:
 - ``detail_SCENE``: the cone images at each rate, the reference, |cone - reference| x 5
   (linear, clipped) and the FLIP error map, a ``DETAIL_CROP``-pixel crop with its pixels
   repeated (no smoothing), as Figures 2-5 (table2/3);
-- ``fig1_scenes``: a whole ``FIG1_SIZE``-square frame of each scene by the cone at its
+- ``fig1_scenes``: a whole ``figure1_size``-square frame of each scene by the cone at its
   equivalent rate (rendered when the figures are drawn; the render cache serves a re-run).
 
 Speedups (Figures 7, 8) are against the stochastic reference's median time.
@@ -363,13 +363,14 @@ def fig_details(results, figures_dir, written) -> None:
         _save(fig, figures_dir, f"detail_{scene}", written)
 
 
-def fig1_scenes(results, figures_dir, written, size: int = FIG1_SIZE) -> None:
-    """Figure 1: a whole frame (``size`` x ``size``) of each scene by the cone tracer at its
-    equivalent rate (the highest rate rendered when none is), rendered here (the results'
-    cache serves a re-run) at the results' scene scales."""
+def fig1_scenes(results, figures_dir, written) -> None:
+    """Figure 1: a whole frame (the spec's ``figure1_size`` square) of each scene by the cone
+    tracer at its equivalent rate (the highest rate rendered when none is), rendered here (the
+    results' cache serves a re-run) at the results' scene scales."""
     res = next((results[t] for t in ("table2", "table3") if t in results), None)
     if res is None:
         return
+    size = res["spec"].get("figure1_size", FIG1_SIZE)
     from hairjax.experiments.cache import RenderCache
     from hairjax.experiments.runner import Runner
     from hairjax.experiments.spec import spec_from_dict

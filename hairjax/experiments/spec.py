@@ -152,6 +152,8 @@ class Spec:
                            "highest rate, so that all its rates share compiled passes (far less "
                            "compiling; the padding adds ~1-3 us per padded sample to the lower "
                            "rates' times); false pads only tiles at least 80% full")
+    figure1_size: int = _f(512, integer(16, 4096), "Figure 1's whole-frame renders: pixels per "
+                           "side (the cone at each scene's equivalent rate)")
     overrides: tuple[str, ...] = _f((), _sets, "render-config overrides for every render, as "
                                     "--set takes them")
 
