@@ -3,16 +3,15 @@ the lookup filter on a synthetic map with a known answer, the own-segment exclus
 and an end-to-end render."""
 
 import functools
-import json
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from tiny import BASE, cfg
+from tiny import cfg
 
 from hairjax import oracle
-from hairjax.config import LightConfig, config_from_dict
+from hairjax.config import LightConfig
 from hairjax.errors import ConfigError
 from hairjax.render import avsm, driver
 from hairjax.render.passes import Lights
@@ -179,10 +178,3 @@ def test_config_fields_and_errors():
         cfg(shadows="avsm", avsm_nodes=0)
     with pytest.raises(ConfigError, match=r"render\.avsm_resolution = 1: must be an integer"):
         cfg(avsm_resolution=1)
-    raw = json.loads(json.dumps(BASE))
-    raw["render"]["shadows"] = "avsm"
-    raw["lights"] = [{"direction": [0, 0, -1]}, {"kind": "point", "position": [0, 0, 9]}]
-    with pytest.raises(ConfigError, match=r'lights\.1\.kind = "point": render\.shadows = '
-                                          r'"avsm" needs directional lights') as e:
-        config_from_dict(raw)
-    assert "\n" not in str(e.value)

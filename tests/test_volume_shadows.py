@@ -184,10 +184,15 @@ def test_config_fields_and_errors():
         cfg(shadows="bogus")
     with pytest.raises(ConfigError, match=r"render\.shadow_grid = 2: must be an integer"):
         cfg(shadow_grid=2)
+
+
+@pytest.mark.parametrize("shadows", ["volume", "avsm"])
+def test_light_space_shadow_maps_need_directional_lights(shadows):
+    # both maps are orthographic light-space grids: a point light is one config error line
     raw = json.loads(json.dumps(BASE))
-    raw["render"]["shadows"] = "volume"
+    raw["render"]["shadows"] = shadows
     raw["lights"] = [{"direction": [0, 0, -1]}, {"kind": "point", "position": [0, 0, 9]}]
     with pytest.raises(ConfigError, match=r'lights\.1\.kind = "point": render\.shadows = '
-                                          r'"volume" needs directional lights') as e:
+                                          rf'"{shadows}" needs directional lights') as e:
         config_from_dict(raw)
     assert "\n" not in str(e.value)
