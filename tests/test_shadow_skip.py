@@ -20,7 +20,7 @@ from hairjax.render import driver, stages, tiles
 
 BASE = {
     "name": "skip",
-    "scene": {"procedural": "straight", "scale": 0.03},
+    "scene": {"procedural": "straight", "scale": 0.3},  # fragments behind fragments
     "image": {"width": 24, "height": 24},
     "render": {"lanes": 128},
 }
@@ -33,10 +33,9 @@ def cfg(**render):
 
 
 @functools.cache
-def scene(opaque, scale=0.03):
-    raw = json.loads(json.dumps(BASE))
-    raw["scene"]["scale"] = scale
-    s = driver.prepare(config_from_dict(raw))
+def scene(opaque):
+    """BASE's groom, its hair as is or all opaque: one scene size, so one BVH build compiled."""
+    s = driver.prepare(config_from_dict(json.loads(json.dumps(BASE))))
     if opaque:  # every hair opaque: all fragments behind the first one of a ray are hidden
         s = dataclasses.replace(s, prims=dataclasses.replace(
             s.prims, transparency=None, default_transparency=0.0))
@@ -83,27 +82,20 @@ def test_skipping_hidden_fragments_changes_nothing_but_the_ray_count(method):
 
 
 def test_a_positive_min_weight_changes_pixels_by_at_most_its_bound():
+    """Through the driver, so that ``render.shadow_min_weight`` is the value used."""
     mw = 0.05
     c = cfg(method="cone", rate=2)
-    s = scene(opaque=False, scale=0.3)  # dense enough for fragments behind fragments
-    rgb_all, a_all, n_all, _ = passes(c, s, None)
-    rgb, a, n, _ = passes(c, s, mw)
-    np.testing.assert_array_equal(a, a_all)  # alpha comes from AT, not from shadows
-    assert n < n_all
+    s = scene(opaque=False)
+    # the default, 0, skips only points that add nothing: the first test's bits
+    exact = driver.render(c, s)
+    skipping = driver.render(dataclasses.replace(
+        c, render=dataclasses.replace(c.render, shadow_min_weight=mw)), s)
+    np.testing.assert_array_equal(skipping.alpha, exact.alpha)  # alpha comes from AT
+    assert 0 < skipping.counters["shadow_rays"] < exact.counters["shadow_rays"]
     sh = c.shading
     # brightest a point can be: ambient + every light fully lit with the highest highlight
     radiance = np.array([lc.intensity for lc in c.lights]) / np.pi
     brightest = sh.ambient + radiance.sum() * (sh.diffuse + sh.specular)
-    diff = np.abs(rgb - rgb_all)
+    diff = np.abs(skipping.image - exact.image)
     assert diff.max() <= c.render.fragments * mw * brightest
     assert diff.max() > 0  # something was skipped that mattered a little
-
-
-def test_render_uses_the_config_value():
-    c = cfg(method="cone", rate=1)
-    s = scene(opaque=False, scale=0.3)
-    exact = driver.render(c, s)
-    skipping = driver.render(dataclasses.replace(
-        c, render=dataclasses.replace(c.render, shadow_min_weight=0.05)), s)
-    assert 0 < skipping.counters["shadow_rays"] < exact.counters["shadow_rays"]
-    np.testing.assert_allclose(skipping.image, exact.image, atol=0.2)
