@@ -47,14 +47,14 @@ def counts(stats, what):
 
 
 def test_a_multi_tile_render_compiles_each_pass_once_and_runtime_settings_reuse_them(cache):
-    first = driver.render(cfg(tile_pixels=128), scene())  # 400 pixels: 4 tiles, the last padded
-    assert first.tiles == 4
+    first = driver.render(cfg(tile_pixels=64), scene())  # 400 pixels: 7 tiles, the last padded
+    assert first.tiles == 7
     assert counts(driver.compile_stats(), "misses") == (1, 1, 1)
     assert counts(driver.compile_stats(), "hits") == (0, 0, 0)
     assert first.timings["compile"] > 0
 
     # The seed and the background are inputs of the compiled passes, not part of their code.
-    other = driver.render(cfg(tile_pixels=128, seed=7, image={"background": [0.9, 0.1, 0.0]}),
+    other = driver.render(cfg(tile_pixels=64, seed=7, image={"background": [0.9, 0.1, 0.0]}),
                           scene())
     stats = driver.compile_stats()
     assert counts(stats, "misses") == (1, 1, 1) and counts(stats, "hits") == (1, 1, 1)
@@ -66,9 +66,9 @@ def test_a_multi_tile_render_compiles_each_pass_once_and_runtime_settings_reuse_
 
     # A shading weight is code of the shading pass only; the shadow threshold of the
     # transmittance pass only.
-    driver.render(cfg(tile_pixels=128, shading={"specular": 0.5}), scene())
+    driver.render(cfg(tile_pixels=64, shading={"specular": 0.5}), scene())
     assert counts(driver.compile_stats(), "misses") == (1, 1, 2)
-    driver.render(cfg(tile_pixels=128, shadow_threshold=0.2), scene())
+    driver.render(cfg(tile_pixels=64, shadow_threshold=0.2), scene())
     stats = driver.compile_stats()
     assert counts(stats, "misses") == (1, 2, 2) and counts(stats, "hits") == (3, 2, 2)
     assert stats["size"] == 5 and stats["evictions"] == 0
@@ -76,9 +76,10 @@ def test_a_multi_tile_render_compiles_each_pass_once_and_runtime_settings_reuse_
 
 def test_renders_of_any_rate_with_the_same_tile_samples_share_every_pass(cache):
     """The rate is an input of the passes, not their code. Rate 1 at 256 pixels a tile and rate
-    2 at 64 hold the same 256 samples and reuse all three passes; with ``tile_samples`` rates
-    1, 2 and 3 share one tile shape, the samples their pixels leave over being padding, and the
-    images are bit-identical to those rendered without padding."""
+    2 at 64 hold the same 256 samples and reuse all three passes (the shape of the multi-tile
+    test above, so a suite run compiles it once); with ``tile_samples`` rates 1 and 2 share one
+    tile shape, the samples their pixels leave over being padding, and the images are
+    bit-identical to those rendered without padding."""
     one = driver.render(cfg(rate=1, tile_pixels=256), scene())
     two = driver.render(cfg(rate=2, tile_pixels=64), scene())
     assert one.tile_samples == two.tile_samples == 256
@@ -86,18 +87,25 @@ def test_renders_of_any_rate_with_the_same_tile_samples_share_every_pass(cache):
     assert counts(stats, "misses") == (1, 1, 1) and counts(stats, "hits") == (1, 1, 1)
     assert not np.array_equal(one.image, two.image)  # the rate was used
 
-    alone = {rate: driver.render(cfg(rate=rate), scene()) for rate in (1, 3)}
-    assert counts(driver.compile_stats(), "misses") == (3, 3, 3)  # two more tile shapes
-    shared = {rate: driver.render(cfg(rate=rate, tile_samples=2048), scene())
-              for rate in (1, 2, 3)}
+    shared = {rate: driver.render(cfg(rate=rate, tile_samples=2048), scene()) for rate in (1, 2)}
     stats = driver.compile_stats()
-    assert counts(stats, "misses") == (4, 4, 4) and counts(stats, "hits") == (3, 3, 3)
+    assert counts(stats, "misses") == (2, 2, 2) and counts(stats, "hits") == (2, 2, 2)
     assert {r.tile_samples for r in shared.values()} == {2048}
-    assert shared[3].tiles == 3 and shared[1].tiles == 1  # 192 pixels x 9 samples fit
-    for rate, ref in alone.items():
+    assert shared[1].tiles == shared[2].tiles == 1  # 400 pixels x 1 or 4 samples fit, padded
+    for rate, ref in ((1, one), (2, two)):
         for what in ("image", "alpha", "tests"):
             np.testing.assert_array_equal(getattr(shared[rate], what), getattr(ref, what))
-    np.testing.assert_array_equal(shared[2].image, two.image)
+
+
+# slow: the padding of a shared tile shape is checked by the test above (rates 1 and 2); this
+# adds a rate whose samples do not divide the tile (2048 = 227 x 9 + 5) and two more shapes
+@pytest.mark.slow
+def test_a_rate_whose_samples_do_not_divide_the_shared_tile_renders_the_same_bits(cache):
+    alone = driver.render(cfg(rate=3), scene())
+    shared = driver.render(cfg(rate=3, tile_samples=2048), scene())
+    assert shared.tile_samples == 2048 and shared.tiles == 3  # 192 pixels x 9 samples fit
+    for what in ("image", "alpha", "tests"):
+        np.testing.assert_array_equal(getattr(shared, what), getattr(alone, what))
 
 
 def test_pass_keys_hold_the_bound_statics_only():
