@@ -377,9 +377,11 @@ def fig1_scenes(results, figures_dir, written) -> None:
     from hairjax.render.output import srgb_encode
 
     rows = _sweep_rows(results)
+    table = Runner(spec_from_dict(res["spec"], source=res["config"]), RenderCache(res["cache_dir"]))
     d = {**res["spec"], "windows": 0, "width": size, "height": size, "frame": 0}
     spec = spec_from_dict(d, source=f"{res['config']} (Figure 1)")
-    run = Runner(spec, RenderCache(res["cache_dir"]))
+    # the table's tile shape: the frame renders in several tiles with no new compile
+    run = Runner(spec, RenderCache(res["cache_dir"]), tile_pixels=table.rendered_pixels)
     panels = []
     for scene in spec.scenes:
         eq = rows.get(scene, {}).get("equivalent_rate")

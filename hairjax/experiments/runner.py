@@ -99,8 +99,13 @@ PAD_LIMIT = 0.2
 
 
 class Runner:
-    def __init__(self, spec: Spec, cache: RenderCache, *, progress=False, log=None):
+    def __init__(self, spec: Spec, cache: RenderCache, *, progress=False, log=None,
+                 tile_pixels: int | None = None):
+        """``tile_pixels``: the pixel count whose top-rate samples size the shared tiles
+        (``tile_samples``; default this spec's rendered pixels). Figure 1 passes its table's,
+        so that its whole frames render in tiles of a shape the table's renders compiled."""
         self.spec = spec
+        self.tile_pixels = tile_pixels
         self.cache = cache
         self.progress = progress
         self.log = log or (lambda msg: None)
@@ -213,7 +218,8 @@ class Runner:
                       (*s.ray_rates, s.reference_rate))
             probe = self.config(scene, s.bvh[0], method, top, tile_samples=0)
             ppf = probe.render.shading_points if method == "cone" else 1
-            self._top_tiles[(scene, method)] = min(self.rendered_pixels * top * top,
+            pixels = self.tile_pixels or self.rendered_pixels
+            self._top_tiles[(scene, method)] = min(pixels * top * top,
                                                    tiles.budget_samples(probe, ppf))
         cap = self._top_tiles[(scene, method)]
         own = min(self.rendered_pixels * rate * rate, cap)
