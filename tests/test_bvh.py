@@ -96,7 +96,9 @@ def check_tree(bvh, lo, hi):
 
 
 @pytest.mark.parametrize("bits", [30, 63])
-@pytest.mark.parametrize("n,dup", [(2, False), (3, False), (17, False), (200, False), (120, True)])
+# 300: the primitive count of the SAH and layout tests below, whose builds then reuse these
+# compiled passes
+@pytest.mark.parametrize("n,dup", [(2, False), (3, False), (17, False), (300, False), (300, True)])
 def test_karras_matches_reference(bits, n, dup):
     lo, hi, c = random_prims(n, seed=n, dup=dup)
     keys, perm = build.morton_sort(jnp.asarray(c), bits=bits)
@@ -175,7 +177,9 @@ def test_treelet_dp_is_optimal_on_a_seven_leaf_tree():
 def test_trbvh_improves_a_real_looking_tree():
     lo, hi, c = random_prims(300, seed=9)
     lbvh = build.build(lo, hi, c, rounds=0)
-    tr = build.trbvh(lbvh, rounds=2)
+    # two rounds as two calls of one: the round count is static, and one round at 300
+    # primitives is the restructure test_invariants_and_sah compiles
+    tr = build.trbvh(build.trbvh(lbvh, rounds=1), rounds=1)
     before = float(treelets.sah_cost(lbvh.children, lbvh.lo, lbvh.hi))
     after = float(treelets.sah_cost(tr.children, tr.lo, tr.hi))
     assert after < 0.99 * before
@@ -187,7 +191,12 @@ def test_bad_inputs_raise_status():
     with pytest.raises(StatusError):
         build.build(np.zeros((3, 2)), np.zeros((3, 2)), np.zeros((3, 2)))
     with pytest.raises(StatusError, match="gamma"):
-        build.trbvh(build.build(*random_prims(20)), gamma=3)
+        build.trbvh(build.build(*random_prims(20), rounds=0), gamma=3)
+
+
+# The layout and OBB tests' trees: what they check holds for any topology, and one TRBVH round
+# over 300 primitives is the restructure the SAH tests above already compiled.
+ROUNDS = 1
 
 
 def segments(n, seed=0):
@@ -216,7 +225,7 @@ def _leaf_local_points():
 @pytest.mark.parametrize("storage", hybrid.STORAGES)
 def test_obb_leaves_contain_their_cylinders_and_follow_the_rule(storage):
     p0, p1, r, lo, hi = segments(300)
-    bvh = build.build(lo, hi, 0.5 * (p0 + p1))
+    bvh = build.build(lo, hi, 0.5 * (p0 + p1), rounds=ROUNDS)
     obb = hybrid.hybrid_leaves(bvh.perm, p0, p1, r, factor=15.0, storage=storage)
     assert obb.storage == storage
     perm = np.asarray(bvh.perm)
@@ -261,7 +270,7 @@ def test_obb_leaves_contain_their_cylinders_and_follow_the_rule(storage):
 
 def test_aabb_layout_has_no_obb_data_and_threads_depth_first():
     p0, p1, r, lo, hi = segments(300, seed=2)
-    bvh = build.build(lo, hi, 0.5 * (p0 + p1))
+    bvh = build.build(lo, hi, 0.5 * (p0 + p1), rounds=ROUNDS)
     plain = layout.thread(bvh)
     assert plain.obb_slot is None and plain.obb_matrix is None and not plain.hybrid
     assert set(plain.nbytes()) == {"lo", "hi", "skip", "prim"}
@@ -288,7 +297,7 @@ def test_aabb_layout_has_no_obb_data_and_threads_depth_first():
 
 def test_near_first_layout_orders_children_by_distance_to_the_eye():
     p0, p1, _, lo, hi = segments(300, seed=3)
-    bvh = build.build(lo, hi, 0.5 * (p0 + p1))
+    bvh = build.build(lo, hi, 0.5 * (p0 + p1), rounds=ROUNDS)
     eye = np.array([3.0, -2.0, 0.5], np.float32)
     kids = np.asarray(layout.near_first(bvh.children, bvh.lo, bvh.hi, jnp.asarray(eye)))
     blo, bhi = np.asarray(bvh.lo), np.asarray(bvh.hi)
