@@ -4,8 +4,8 @@ pixel subset (the same bits as those pixels of the whole frame) and the metrics 
 
 import numpy as np
 import pytest
+import tiny
 
-from hairjax.config import config_from_dict
 from hairjax.experiments import metrics
 from hairjax.experiments.windows import grid_shape, sample_windows
 from hairjax.render import driver
@@ -45,12 +45,12 @@ def test_windows_that_do_not_fit_are_an_error():
 
 
 def test_a_pixel_subset_renders_the_same_bits_as_the_whole_frame():
-    cfg = config_from_dict({"scene": {"procedural": "straight", "scale": 0.02},
-                            "image": {"width": 32, "height": 24},
-                            "render": {"method": "ray", "rate": 2, "seed": 3}})
+    # the shared tiny scene (20x20); both renders in one tile shape of the whole frame's 1600
+    # samples, the subset's padded: one compile of the passes, which other tests share
+    cfg = tiny.cfg(seed=3, tile_samples=1600)
     scene = driver.prepare(cfg)
     full = driver.render(cfg, scene)
-    ids = sample_windows(32, 24, 4, 3, margin=1, seed=1).pixel_ids()
+    ids = sample_windows(20, 20, 4, 3, margin=1, seed=1).pixel_ids()
     part = driver.render(cfg, scene, pixels=ids)
     assert part.image.shape == (ids.size, 3) and part.tests.shape == (ids.size, 2)
     np.testing.assert_array_equal(part.image, full.image.reshape(-1, 3)[ids])
@@ -58,7 +58,7 @@ def test_a_pixel_subset_renders_the_same_bits_as_the_whole_frame():
     np.testing.assert_array_equal(part.tests, full.tests.reshape(-1, 2)[ids])
     assert full.image[..., 0].max() > 0  # hair in view: the check compares something
     with pytest.raises(ValueError, match="pixels must be"):
-        driver.render(cfg, scene, pixels=[32 * 24])
+        driver.render(cfg, scene, pixels=[20 * 20])
 
 
 def test_metrics_count_only_window_interiors_and_flip_each_window_alone():
