@@ -8,16 +8,14 @@ import types
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tiny
 
 from hairjax.config import config_from_dict
 from hairjax.render import compiled, driver
 
-BASE = {
-    "name": "tiny",
-    "scene": {"procedural": "straight", "scale": 0.02},
-    "image": {"width": 20, "height": 20, "background": [0.2, 0.3, 0.4]},
-    "render": {"method": "ray", "rate": 2, "cutoff": "exact", "lanes": 64, "bvh": "aabb"},
-}
+# the tiny scene and settings test_render and test_windows render too (tests/tiny.py), so that
+# the suite compiles their shared shapes once
+BASE = tiny.BASE
 
 
 def cfg(image=None, shading=None, **render):

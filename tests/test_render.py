@@ -51,8 +51,9 @@ def test_deterministic_across_runs_and_tile_sizes():
     a = rendered()
     again = driver.render(cfg(bvh="aabb"), scene("aabb"))
     np.testing.assert_array_equal(a.image, again.image)
-    tiled = rendered(tile_pixels=100)  # rounded up to 128 pixels: 4 tiles, the last padded
-    assert tiled.tiles == 4 and a.tiles == 1
+    # 7 tiles, the last padded: test_compile_cache's multi-tile shape (256 samples)
+    tiled = rendered(tile_pixels=64)
+    assert tiled.tiles == 7 and a.tiles == 1
     np.testing.assert_array_equal(a.image, tiled.image)
     np.testing.assert_array_equal(a.tests, tiled.tests)
     other_seed = rendered(seed=1)

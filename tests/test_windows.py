@@ -45,11 +45,12 @@ def test_windows_that_do_not_fit_are_an_error():
 
 
 def test_a_pixel_subset_renders_the_same_bits_as_the_whole_frame():
-    # the shared tiny scene (20x20); both renders in one tile shape of the whole frame's 1600
-    # samples, the subset's padded: one compile of the passes, which other tests share
-    cfg = tiny.cfg(seed=3, tile_samples=1600)
+    # the shared tiny scene (20x20), whose whole-frame render test_render compiles too; the
+    # subset in that render's tile shape, padded: no compile of its own
+    cfg = tiny.cfg(seed=3)
     scene = driver.prepare(cfg)
     full = driver.render(cfg, scene)
+    cfg = tiny.cfg(seed=3, tile_samples=full.tile_samples)
     ids = sample_windows(20, 20, 4, 3, margin=1, seed=1).pixel_ids()
     part = driver.render(cfg, scene, pixels=ids)
     assert part.image.shape == (ids.size, 3) and part.tests.shape == (ids.size, 2)
