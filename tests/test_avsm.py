@@ -17,25 +17,29 @@ from hairjax.render import avsm, driver
 from hairjax.render.passes import Lights
 from hairjax.render.prepare import build_tree
 from hairjax.traverse.prims import Prims
-from tests.test_volume_shadows import random_slab, strands
+from tests.test_volume_shadows import LOOKUP_ROWS, pad_rows, random_slab, strands
 
 
 def maps_of(seg, travel, r, nodes):
     prims = Prims.from_segments(seg)
-    tree, _ = build_tree(seg, "aabb", 1, 15.0)
+    # a plain LBVH (no TRBVH rounds): the maps need no optimised tree, and each scene size
+    # would compile its own restructuring; the end-to-end render builds the renderer's tree
+    tree, _ = build_tree(seg, "aabb", 0, 15.0)
     lights = Lights.from_config([LightConfig(direction=t) for t in travel])
     maps, _ = avsm.prepare_maps(tree, prims, lights, r, nodes)
     return prims, maps
 
 
 def lookup(prims, maps, pts, prim):
-    """[P, NL] map transmittance at points [P, 3] lying on segments ``prim`` [P]."""
+    """[P, NL] map transmittance at points [P, 3] lying on segments ``prim`` [P] (padded to
+    LOOKUP_ROWS invalid points: one compiled lookup per map and scene shape)."""
     p = len(pts)
+    pts, prim, ok = pad_rows(pts, prim, np.ones(p, bool), LOOKUP_ROWS)
     tr, counts = jax.jit(avsm.avsm_transmittance_pass)(
         maps, prims, jnp.asarray(pts, jnp.float32)[:, None, None, :],
-        jnp.asarray(prim, jnp.int32)[:, None], jnp.ones((p, 1, 1), bool))
+        jnp.asarray(prim, jnp.int32)[:, None], jnp.asarray(ok)[:, None, None])
     assert not np.asarray(counts).any()  # no shadow rays
-    return np.asarray(tr)[:, 0, 0, :]
+    return np.asarray(tr)[:p, 0, 0, :]
 
 
 @functools.cache

@@ -12,8 +12,15 @@ from hairjax.bench.extremes.kernels import HAVE_CONE
 from hairjax.bench.extremes.measure import measure_closest, measure_cone, measure_shadow
 
 
+def _closest_slow(case, variant):
+    # transparency_0's opaque hair compiles its own closest-k kernels (Prims.opacity is
+    # static): its hybrid twin is slow; its fast cover is test_closest_k_matches_oracle
+    # [transparency_0-aabb] (opaque hits) with every other case's hybrid (OBB leaves)
+    return variant in case.slow_variants or (case.name, variant) == ("transparency_0", "hybrid")
+
+
 @pytest.mark.parametrize("name, variant", [
-    case_param(c, v, check=f"closest-{v}", slow=v in c.slow_variants)
+    case_param(c, v, check=f"closest-{v}", slow=_closest_slow(c, v))
     for c in KERNEL_CASES for v in c.variants])
 def test_closest_k_matches_oracle(name, variant):
     m = measure_closest(name, variant)

@@ -37,6 +37,20 @@ def strands(y, z, r, tau, segs=4, x=(-1.5, 1.5)):
                     strand=np.repeat(np.arange(y.size), segs).astype(np.int32))
 
 
+# Lookups run on LOOKUP_ROWS points (the rest copies of the first, invalid): every lookup of
+# one scene and grid shares one compiled pass. Each point's lookup is independent of the others.
+LOOKUP_ROWS = 4096
+
+
+def pad_rows(pts, prim, ok, rows):
+    """Points [P, 3], segments [P] and validity [P] padded to ``rows`` (pads invalid)."""
+    pts, prim, ok = (np.asarray(a) for a in (pts, prim, ok))
+    p = len(pts)
+    assert p <= rows
+    take = np.r_[np.arange(p), np.zeros(rows - p, int)]
+    return pts[take], prim[take], np.r_[ok, np.zeros(rows - p, bool)]
+
+
 def volume_trans(seg, travel, pts, prim, n, ok=None):
     """[P, NL] volume transmittance at points [P, 3] lying on segments ``prim`` [P]."""
     prims = Prims.from_segments(seg)
@@ -44,12 +58,14 @@ def volume_trans(seg, travel, pts, prim, n, ok=None):
     vol, _ = vs.prepare_volumes(prims, lights, n)
     p = len(pts)
     ok = np.ones(p, bool) if ok is None else ok
+    pts, prim, ok = pad_rows(pts, prim, ok, LOOKUP_ROWS)
     tr, counts = jax.jit(vs.volume_transmittance_pass)(
         vol, prims, jnp.asarray(pts, jnp.float32)[:, None, None, :],
         jnp.asarray(prim, jnp.int32)[:, None], jnp.asarray(ok)[:, None, None])
-    assert tr.shape == (p, 1, 1, len(travel)) and tr.dtype == jnp.float32
+    assert tr.shape == (LOOKUP_ROWS, 1, 1, len(travel)) and tr.dtype == jnp.float32
     assert not np.asarray(counts).any()  # no shadow rays
-    return np.asarray(tr)[:, 0, 0, :]
+    assert (np.asarray(tr)[p:] == 0).all()  # invalid points: 0
+    return np.asarray(tr)[:p, 0, 0, :]
 
 
 def oracle_trans(seg, travel, pts):
@@ -98,7 +114,7 @@ def test_nothing_toward_the_light_gives_one():
     above = np.stack([np.linspace(-1, 1, 50), np.linspace(-1, 1, 50), np.full(50, 0.6)], -1)
     beside = np.stack([np.zeros(50), np.linspace(1.2, 3.0, 50), np.full(50, 0.0)], -1)
     for travel in ((0.0, 0.0, -1.0), (0.0, 0.0, -1.0 - 1e-3)):
-        vol = volume_trans(seg, [travel], np.concatenate([above, beside]), np.zeros(100), 32)
+        vol = volume_trans(seg, [travel], np.concatenate([above, beside]), np.zeros(100), 16)
         np.testing.assert_allclose(vol, 1.0, atol=1e-6)
 
 
@@ -115,10 +131,10 @@ def test_single_hair_own_segment_and_shadow_integral():
     down = (0.0, 0.0, -1.0)
     own = np.array([[0.5, 0.0, 0.02], [0.5, 0.0, -0.02], [-0.5, 0.0, 0.02],
                     [-0.5, 0.01, -0.017]])
-    vol = volume_trans(seg, [down], own, [1, 1, 0, 0], 24)
+    vol = volume_trans(seg, [down], own, [1, 1, 0, 0], 32)
     np.testing.assert_allclose(vol, 1.0, atol=1e-5)
     # the same points counted with another segment as "own" are shadowed by their own hair
-    assert (volume_trans(seg, [down], own, [4, 4, 5, 5], 24)[1::2] < 0.9).all()
+    assert (volume_trans(seg, [down], own, [4, 4, 5, 5], 32)[1::2] < 0.9).all()
 
     ys = np.linspace(-0.4, 0.4, 4001)
     below = np.stack([np.full(ys.size, 0.5), ys, np.full(ys.size, -0.3)], -1)
@@ -142,8 +158,10 @@ def test_edge_cases_are_finite():
         vol = volume_trans(seg, [travel, (0.0, -1.0, 0.0)], pts, [0, 1, 2, 3, 0], 8, ok)
         assert np.isfinite(vol).all() and (vol >= 0).all() and (vol <= 1).all()
         assert (vol[4] == 0).all()
-    # a light along the hairs: their caps still cast a shadow (a ray along a strand hits it)
-    along = volume_trans(seg, [(1.0, 0.0, 0.0)], [[2.0, 0.0, 0.0]], [11], 8)[0, 0]
+    # a light along the hairs: their caps still cast a shadow (a ray along a strand hits it);
+    # the loop's second pair of lights, so its compiled maps
+    along = volume_trans(seg, [(1.0, 0.0, 0.0), (0.0, -1.0, 0.0)], [[2.0, 0.0, 0.0]], [11],
+                         8)[0, 0]
     assert along < 0.99
 
 
