@@ -6,15 +6,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from walks import run
 
 from hairjax.bvh import build, hybrid, layout
 from hairjax.fragments import at as atmod
 from hairjax.oracle import all_hits_np
-from hairjax.traverse.anyhit import shadow_kernel
-from hairjax.traverse.closest import FAR, closest_kernel
-from hairjax.traverse.pool import run_plain, run_pool
+from hairjax.traverse.anyhit import NODES_PER_STEP, shadow_kernel
+from hairjax.traverse.closest import FAR, HIT_BUFFER, VISITS_PER_STEP, closest_kernel
 from hairjax.traverse.prims import Prims
+from hairjax.traverse.walk import walk_kernel
 
+# E segments, as in test_obb_storage (one BVH build compile, and its hybrid tree's walks are
+# these, shared), R rays, lists of K.
 E, R, K = 300, 192, 8
 
 
@@ -46,18 +49,23 @@ def scene():
     return trees, prims, (p0, p1, r, tau), o.astype(np.float32), dirs.astype(np.float32)
 
 
-def run(kernel, plain=False, lanes=64):
-    if plain:
-        return run_plain(kernel, R, R)
-    return run_pool(kernel, R, R, lanes=lanes, refill_every=3)[0]
-
-
 @functools.cache
-def closest(variant, cutoff, plain=False):
+def closest(variant, cutoff, num=R, plain=False, idle=False, k=K, visits=VISITS_PER_STEP):
+    """The closest-k walk of items 0 .. num-1 of the rays on the lane pool (or the plain loop);
+    every call with the same settings but ``num`` runs one compiled program."""
     trees, prims, _, o, d = scene()
-    kern = closest_kernel(trees[variant], prims, jnp.asarray(o), jnp.asarray(d), k=K,
-                          cutoff=cutoff)
-    return jax.tree_util.tree_map(np.asarray, jax.jit(lambda: run(kern, plain))())
+    return run(closest_kernel, trees[variant], prims, o, d, capacity=R, num=num, plain=plain,
+               idle=idle, k=k, cutoff=cutoff, visits_per_step=visits)
+
+
+def shadow(variant, tmax, threshold, nodes_per_step=NODES_PER_STEP):
+    """The shadow walk of the rays to ``tmax`` [R], each skipping segment item % E; the
+    threshold is traced, so one program serves every threshold."""
+    trees, prims, _, o, d = scene()
+    skip = (np.arange(R) % E).astype(np.int32)
+    return run(shadow_kernel, trees[variant], prims, o, d, np.asarray(tmax, np.float32), skip,
+               capacity=R, traced={"threshold": np.float32(threshold)},
+               nodes_per_step=nodes_per_step)
 
 
 def oracle_hits(i):
@@ -101,7 +109,7 @@ def test_paper_cutoff_finds_the_nearest_and_only_real_hits(variant):
 
 def test_pool_matches_plain_loop_and_variants_agree():
     pool = closest("aabb", "exact")
-    plain = closest("aabb", "exact", plain=True)
+    plain = closest("aabb", "exact", plain=True, idle=True)  # all items run: idle rows none
     for key in ("frag_t", "frag_prim", "tests", "overflow"):
         np.testing.assert_array_equal(pool[key], plain[key])
     hyb = closest("hybrid", "exact")
@@ -126,13 +134,11 @@ def test_at_total_is_the_product_of_all_hits_when_all_are_found():
 
 @pytest.mark.parametrize("variant", ["aabb", "hybrid"])
 def test_shadow_transmittance_matches_oracle(variant):
-    trees, prims, (p0, p1, r, tau), o, d = scene()
+    _, _, (p0, p1, r, tau), o, d = scene()
     tmax = np.full(R, 4.0, np.float32)
     tmax[::3] = 2.0  # some rays end before the box's far side: lights inside the scene
     skip = (np.arange(R) % E).astype(np.int32)
-    kern = shadow_kernel(trees[variant], prims, jnp.asarray(o), jnp.asarray(d),
-                         jnp.asarray(tmax), jnp.asarray(skip), threshold=0.05)
-    res = jax.tree_util.tree_map(np.asarray, jax.jit(lambda: run(kern))())
+    res = shadow(variant, tmax, 0.05)
     for i in range(R):
         _, idx = all_hits_np(o[i], d[i], p0, p1, r, 0.0, float(tmax[i]))
         keep = idx != skip[i]
@@ -147,12 +153,7 @@ def test_shadow_transmittance_matches_oracle(variant):
 def test_shadow_walk_is_the_same_for_aabb_and_hybrid_leaves():
     # The any-hit walk tests a leaf's cylinder, never its box (anyhit's docstring): trees of one
     # topology that differ only in their leaf boxes walk alike, counters included.
-    trees, prims, _, o, d = scene()
-    tmax = jnp.full((R,), 4.0, jnp.float32)
-    skip = jnp.asarray((np.arange(R) % E).astype(np.int32))
-    res = {v: jax.tree_util.tree_map(np.asarray, jax.jit(lambda t=t: run(shadow_kernel(
-        t, prims, jnp.asarray(o), jnp.asarray(d), tmax, skip, threshold=1e-30)))())
-        for v, t in trees.items()}
+    res = {v: shadow(v, np.full(R, 4.0), 1e-30) for v in ("aabb", "hybrid")}
     np.testing.assert_array_equal(res["hybrid"]["trans"], res["aabb"]["trans"])
     np.testing.assert_array_equal(res["hybrid"]["tests"], res["aabb"]["tests"])
     assert (res["aabb"]["trans"] < 1).sum() > R // 4  # most rays cross some hair
@@ -168,9 +169,8 @@ def test_shadow_node_visits_per_step_change_no_bit():
     with pytest.raises(ValueError, match="nodes_per_step"):
         shadow_kernel(trees["hybrid"], prims, jnp.asarray(o), jnp.asarray(d), tmax, skip,
                       nodes_per_step=0)
-    res = {m: jax.tree_util.tree_map(np.asarray, jax.jit(lambda m=m: run(shadow_kernel(
-        trees["hybrid"], prims, jnp.asarray(o), jnp.asarray(d), tmax, skip, threshold=0.05,
-        nodes_per_step=m)))()) for m in (1, 3, 4)}
+    assert NODES_PER_STEP == 4  # the default's program is the other tests'
+    res = {m: shadow("hybrid", np.full(R, 4.0), 0.05, m) for m in (1, 3, 4)}
     for m in (3, 4):
         np.testing.assert_array_equal(res[m]["trans"], res[1]["trans"])
         np.testing.assert_array_equal(res[m]["tests"], res[1]["tests"])
@@ -188,9 +188,11 @@ def test_closest_visits_per_step_change_no_bit(variant, cutoff):
     trees, prims, _, o, d = scene()
     with pytest.raises(ValueError, match="visits_per_step"):
         closest_kernel(trees[variant], prims, jnp.asarray(o), jnp.asarray(d), visits_per_step=0)
-    res = {v: jax.tree_util.tree_map(np.asarray, jax.jit(lambda v=v: run(closest_kernel(
-        trees[variant], prims, jnp.asarray(o), jnp.asarray(d), k=2, cutoff=cutoff,
-        visits_per_step=v)))()) for v in (1, 3, 4)}  # k = 2: the exact rule's list fills
+    # k = 2 for the exact rule: its list fills. (4 visits is the default: the paper rule's run
+    # is the one the oracle tests check.)
+    assert VISITS_PER_STEP == 4
+    k = 2 if cutoff == "exact" else K
+    res = {v: closest(variant, cutoff, k=k, visits=v) for v in (1, 3, 4)}
     for v in (3, 4):
         for a, b in zip(jax.tree_util.tree_leaves(res[v]), jax.tree_util.tree_leaves(res[1])):
             np.testing.assert_array_equal(a, b)
@@ -201,25 +203,21 @@ def test_closest_visits_per_step_change_no_bit(variant, cutoff):
 
 
 def test_pool_with_fewer_items_than_capacity_leaves_zeros():
-    trees, prims, _, o, d = scene()
-    kern = closest_kernel(trees["aabb"], prims, jnp.asarray(o), jnp.asarray(d), k=K)
-    res, _ = jax.jit(lambda n: run_pool(kern, n, R, lanes=32, refill_every=2))(jnp.int32(50))
-    full = closest("aabb", "paper")
-    np.testing.assert_array_equal(np.asarray(res["frag_prim"])[:50], full["frag_prim"][:50])
-    assert (np.asarray(res["tests"])[50:] == 0).all()
+    res = closest("aabb", "exact", num=50)
+    full = closest("aabb", "exact")
+    np.testing.assert_array_equal(res["frag_prim"][:50], full["frag_prim"][:50])
+    assert (res["frag_prim"][:50] >= 0).any()
+    assert (res["tests"][50:] == 0).all() and (res["frag_prim"][50:] == 0).all()
 
 
 @pytest.mark.parametrize("plain", [False, True])
 def test_items_not_run_hold_an_idle_lanes_result_with_idle(plain):
     # The trace passes' padding samples: no fragment (frag_prim -1, not segment 0 as a zero
     # row would say), nothing tested, the real items as without padding.
-    trees, prims, _, o, d = scene()
-    kern = closest_kernel(trees["aabb"], prims, jnp.asarray(o), jnp.asarray(d), k=K,
-                          hit_buffer=4)  # a buffered kernel: its final flush sees the rows too
-    run = (lambda n: run_plain(kern, n, R, idle=True)) if plain else (
-        lambda n: run_pool(kern, n, R, lanes=32, refill_every=2, idle=True)[0])
-    res = jax.tree_util.tree_map(np.asarray, jax.jit(run)(jnp.int32(50)))
-    full = closest("aabb", "paper")
+    # (A buffered kernel, as by default: its final flush sees the idle rows too.)
+    assert HIT_BUFFER > 0
+    res = closest("aabb", "exact", num=50, plain=plain, idle=True)
+    full = closest("aabb", "exact")
     np.testing.assert_array_equal(res["frag_prim"][:50], full["frag_prim"][:50])
     assert (res["frag_prim"][:50] >= 0).any()
     assert (res["frag_prim"][50:] == -1).all() and (res["tests"][50:] == 0).all()
@@ -231,7 +229,7 @@ def test_walk_engine_with_a_collecting_sink_finds_every_hit_whatever_the_visits_
     # hit. It must see exactly the oracle's hits, and make the same visits and tests with one
     # node visit per step as with several.
     from hairjax.traverse.closest import ray_query
-    from hairjax.traverse.walk import Sink, walk_kernel
+    from hairjax.traverse.walk import Sink
 
     trees, prims, _, o, d = scene()
 
@@ -241,10 +239,12 @@ def test_walk_engine_with_a_collecting_sink_finds_every_hit_whatever_the_visits_
     sink = Sink(init=lambda: {"seen": jnp.zeros((E,), bool)},
                 start=lambda s: (s, lambda probe, i: (probe.box(i, FAR)[0], None)),
                 put=put, emit=lambda s: s)
-    tree = trees["hybrid"]
-    query = ray_query(tree, prims, jnp.asarray(o), jnp.asarray(d))
-    one, many = (jax.tree_util.tree_map(np.asarray, jax.jit(
-        lambda v=v: run(walk_kernel(tree, query, sink, v)))()) for v in (1, 5))
+
+    def collecting(tree, prims, o, d, *, visits):
+        return walk_kernel(tree, ray_query(tree, prims, o, d), sink, visits)
+
+    one, many = (run(collecting, trees["hybrid"], prims, o, d, capacity=R, visits=v)
+                 for v in (1, 5))
     np.testing.assert_array_equal(one["tests"], many["tests"])
     np.testing.assert_array_equal(one["seen"], many["seen"])
     assert "culled_full" not in one
