@@ -14,11 +14,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from curtains import curtain_rays, curtain_segments
+from walks import FLUSHES, counted, run
 
 from hairjax.bvh import build, hybrid, layout
 from hairjax.traverse.closest import closest_kernel
 from hairjax.traverse.cone import cone_kernel
-from hairjax.traverse.pool import Kernel, run_plain, run_pool
 from hairjax.traverse.prims import Prims
 
 LAYERS, STRANDS, SEGS, R, K = 24, 12, 4, 96, 4
@@ -42,40 +42,31 @@ def scene():
                          jnp.asarray(tan, jnp.float32))
 
 
-def counting(kern: Kernel, calls: list) -> Kernel:
-    """``kern`` whose flush reports each time it runs (a host callback in the taken branch)."""
-    flush = kern.flush
-
-    def flush_counted(lane):
-        jax.debug.callback(lambda: calls.append(1))
-        return flush(lane)
-
-    return kern._replace(flush=flush_counted)
-
-
 @functools.cache
 def walk(kind, cutoff, buf, plain=False):
-    """(results as numpy, number of flush calls) of one kernel run."""
+    """(results as numpy, number of hit-buffer flushes) of one kernel run. The reference ray
+    walk (B = 0) also leaves out the opaque cut: this hair has no opaque segment (tau >= 0.2),
+    so the cut's lookup finds nothing, and both ray walks are test_opaque_cut's (shared)."""
     tree, prims, (o, d, tan) = scene()
+    before = len(FLUSHES)
     if kind == "ray":
-        kern = closest_kernel(tree, prims, o, d, k=K, at_nodes=K, cutoff=cutoff, hit_buffer=buf)
+        res = run(counted(closest_kernel), tree, prims, o, d, capacity=R, plain=plain, k=K,
+                  at_nodes=K, cutoff=cutoff, hit_buffer=buf, opaque_cut=buf > 0)
     else:
-        kern = cone_kernel(tree, prims, o, d, tan, k=K, at_nodes=K, cutoff=cutoff,
-                           coverage="rays5", q=2, hit_buffer=buf)
-    calls = []
-    if buf:
-        kern = counting(kern, calls)
-    run = (lambda: run_plain(kern, R, R)) if plain else (
-        lambda: run_pool(kern, R, R, lanes=32, refill_every=3)[0])
-    res = jax.tree_util.tree_map(np.asarray, jax.jit(run)())
-    return res, len(calls)
+        res = run(counted(cone_kernel), tree, prims, o, d, tan, capacity=R, plain=plain, k=K,
+                  at_nodes=K, cutoff=cutoff, coverage="rays5", q=2, hit_buffer=buf)
+    return res, len(FLUSHES) - before
 
 
 # The plain loop is slow: the pool is the renderer's scheduler and flushes the same buffer.
+# The cone walk with the exact rule is slow: both kernels buffer in one sink
+# (sinks.k_closest), covered by [ray-exact-B3-pool] (the exact rule) and [cone-paper-B3-pool]
+# (the cone query and its coverage payload).
 @pytest.mark.parametrize(("buf", "plain"), [(3, False), pytest.param(3, True, marks=pytest.mark.slow)],
                          ids=["B3-pool", "B3-plain"])
-@pytest.mark.parametrize("cutoff", ["paper", "exact"])
-@pytest.mark.parametrize("kind", ["ray", "cone"])
+@pytest.mark.parametrize(("kind", "cutoff"), [
+    ("ray", "paper"), ("ray", "exact"), ("cone", "paper"),
+    pytest.param("cone", "exact", marks=pytest.mark.slow)], ids=lambda v: v)
 def test_buffered_walk_is_bit_identical_to_the_unbuffered_one(kind, cutoff, buf, plain):
     want, _ = walk(kind, cutoff, 0)
     got, flushes = walk(kind, cutoff, buf, plain)

@@ -9,8 +9,9 @@ hold the cylinder); a node whose entry lies within that ulp of the cut-off may t
 one walk and not the other (measured: 1 primitive test in 1.26M on straight.hair's cones). The
 walks' test counts are therefore compared to within 2; hits, fragments and images exactly.
 
-One strand scene (40 strands x 6 segments in the unit box), one batch of rays and of cones: each
-kernel compiles once per storage.
+One strand scene (50 strands x 6 segments in the unit box), one batch of rays and of cones: each
+kernel compiles once per storage. (300 segments and 192 rays, as test_traverse's scene: the
+BVH build and the derived tree's closest-k walk share its compiled programs, tests/walks.py.)
 """
 
 import functools
@@ -19,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from walks import run
 
 from hairjax.bvh import build, hybrid, layout, stats
 from hairjax.config import config_from_dict
@@ -28,11 +30,12 @@ from hairjax.scenes import make_scene
 from hairjax.traverse.anyhit import shadow_kernel
 from hairjax.traverse.closest import FAR, closest_kernel
 from hairjax.traverse.cone import cone_kernel
-from hairjax.traverse.pool import run_pool
 from hairjax.traverse.prims import Prims, leaf_obb
 
-NS, SPS, R, K = 40, 6, 96, 8
+NS, SPS, R, K = 50, 6, 192, 8
 E = NS * SPS
+# leaf_obb on every node of a tree: one program per tree shape and storage
+leaf_frames = jax.jit(jax.vmap(leaf_obb, in_axes=(None, 0)))
 
 
 @functools.cache
@@ -96,9 +99,8 @@ def test_derived_frames_are_the_stored_frames_bit_for_bit():
     """``leaf_obb`` on every node: rotation rows, origin, r, L and the flag agree exactly."""
     trees, _, _ = scene()
     nodes = jnp.arange(trees["derived"].num_nodes, dtype=jnp.int32)
-    get = jax.jit(jax.vmap(leaf_obb, in_axes=(None, 0)))
-    (rows_d, org_d), r_d, l_d, f_d = np_tree(get(trees["derived"], nodes))
-    (rows_m, org_m), r_m, l_m, f_m = np_tree(get(trees["matrix"], nodes))
+    (rows_d, org_d), r_d, l_d, f_d = np_tree(leaf_frames(trees["derived"], nodes))
+    (rows_m, org_m), r_m, l_m, f_m = np_tree(leaf_frames(trees["matrix"], nodes))
     np.testing.assert_array_equal(f_d, f_m)
     for a, b in [(r_d, r_m), (l_d, l_m), *zip(org_d, org_m),
                  *((x, y) for ea, eb in zip(rows_d, rows_m) for x, y in zip(ea, eb))]:
@@ -117,18 +119,17 @@ def test_derived_frames_match_far_from_the_origin(offset, scale):
     """Far-offset, tiny and huge segments (the extremes suite's kinds of scene, which test the
     matrix storage): the derived frames still equal the stored ones bit for bit."""
     rng = np.random.default_rng(5)
-    n = 120
+    n = E  # the scene's size: its build's programs (rounds=0 skips the restructuring)
     p0 = (offset + scale * rng.random((n, 3))).astype(np.float32)
     p1 = (p0 + scale * 0.1 * rng.normal(size=(n, 3))).astype(np.float32)
     r = np.full(n, scale * 1e-3, np.float32)
     p1[:3] = p0[:3]  # zero-length segments keep AABBs
     bvh = build.build(np.minimum(p0, p1) - r[:, None], np.maximum(p0, p1) + r[:, None],
                       0.5 * (p0 + p1), rounds=0)
-    get = jax.jit(jax.vmap(leaf_obb, in_axes=(None, 0)))
     got = {}
     for s in hybrid.STORAGES:
         tree = layout.thread(bvh, hybrid.hybrid_leaves(bvh.perm, p0, p1, r, storage=s))
-        got[s] = np_tree(get(tree, jnp.arange(tree.num_nodes, dtype=jnp.int32)))
+        got[s] = np_tree(leaf_frames(tree, jnp.arange(tree.num_nodes, dtype=jnp.int32)))
     flags = got["derived"][3]
     np.testing.assert_array_equal(flags, got["matrix"][3])
     assert 0 < flags.sum() < n
@@ -136,28 +137,28 @@ def test_derived_frames_match_far_from_the_origin(offset, scale):
         np.testing.assert_array_equal(a[flags], b[flags])
 
 
-def _run(kern):
-    return np_tree(jax.jit(lambda: run_pool(kern, R, R, lanes=32, refill_every=3)[0])())
-
-
 # exact is slow: the OBB leaf test is the same under either cut-off rule
 @pytest.mark.parametrize("cutoff", ["paper", pytest.param("exact", marks=pytest.mark.slow)])
 def test_closest_and_shadow_walks_are_identical(cutoff):
     trees, prims, (o, d, _) = scene()
-    out = {s: _run(closest_kernel(t, prims, o, d, k=K, cutoff=cutoff)) for s, t in trees.items()}
+    out = {s: run(closest_kernel, t, prims, o, d, capacity=R, k=K, cutoff=cutoff)
+           for s, t in trees.items()}
     assert_same(out["derived"], out["matrix"])
     assert (out["derived"]["frag_prim"][:, 0] >= 0).sum() > R // 3  # most rays hit something
     if cutoff == "exact":
         tmax = jnp.full((R,), FAR, jnp.float32)
         skip = jnp.full((R,), -1, jnp.int32)
-        sh = {s: _run(shadow_kernel(t, prims, o, d, tmax, skip)) for s, t in trees.items()}
+        sh = {s: run(shadow_kernel, t, prims, o, d, tmax, skip, capacity=R)
+              for s, t in trees.items()}
         assert_same(sh["derived"], sh["matrix"])
 
 
 def test_cone_fragments_are_identical():
     trees, prims, (o, d, tan) = scene()
-    out = {s: _run(cone_kernel(t, prims, o, d, tan, k=K, cutoff="paper", coverage="rays5"))
-           for s, t in trees.items()}
+    # (no hit buffer, half the compile: the leaf boxes are what differ, the buffer changes no
+    # bit, test_hit_buffer)
+    out = {s: run(cone_kernel, t, prims, o, d, tan, capacity=R, k=K, cutoff="paper",
+                  coverage="rays5", hit_buffer=0) for s, t in trees.items()}
     assert_same(out["derived"], out["matrix"])
     assert (out["derived"]["frag_prim"][:, 0] >= 0).sum() > R // 6  # (the 0.3 rule drops many)
 
@@ -184,7 +185,8 @@ def test_render_images_are_identical():
 
 def test_derived_tree_shares_the_render_prims():
     """The renderer's derived tree references its Prims' buffers: no second copy."""
-    cfg = config_from_dict({"scene": {"procedural": "straight", "scale": 0.002},
+    # (test_opaque_cut's rendered groom: one BVH build compiled for both)
+    cfg = config_from_dict({"scene": {"procedural": "straight", "scale": 0.02},
                             "render": {"bvh": "hybrid"}})
     sc = driver.prepare(cfg)
     assert sc.tree.storage == "derived"

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from curtains import curtain_rays, curtain_segments
+from walks import counted, run
 
 from hairjax.bvh import build, hybrid, layout
 from hairjax.config import config_from_dict
@@ -25,7 +26,6 @@ from hairjax.oracle import all_hits_np
 from hairjax.render import driver, raytrace, stages
 from hairjax.render.stages import fragment_visibility
 from hairjax.traverse.closest import closest_kernel
-from hairjax.traverse.pool import run_pool
 from hairjax.traverse.prims import Prims
 
 LAYERS, STRANDS, SEGS, R, K = 24, 12, 4, 96, 4
@@ -64,12 +64,15 @@ def prims_of(opacity):
 
 
 @functools.cache
-def walk(opacity, cutoff, cut, variant="hybrid"):
+def walk(opacity, cutoff, cut, variant="hybrid", buf=None):
+    """The walk with the cut has a small hit buffer (``buf`` 3: flushed many times, so the cut
+    meets buffered hits), the reference without it none (0; the buffer changes no bit,
+    test_hit_buffer); test_hit_buffer's ray walks of the same scene size are these walks of
+    per-segment opacity (one compiled program each)."""
     _, _, _, o, d = scene()
-    kern = closest_kernel(tree(variant), prims_of(opacity), jnp.asarray(o), jnp.asarray(d), k=K,
-                          at_nodes=2 * K, cutoff=cutoff, opaque_cut=cut)
-    res, _ = jax.jit(lambda: run_pool(kern, R, R, lanes=32, refill_every=3))()
-    return jax.tree_util.tree_map(np.asarray, res)
+    buf = (3 if cut else 0) if buf is None else buf
+    return run(counted(closest_kernel), tree(variant), prims_of(opacity), o, d, capacity=R, k=K,
+               at_nodes=K, cutoff=cutoff, opaque_cut=cut, hit_buffer=buf)
 
 
 def weights(res, prims):
@@ -82,7 +85,10 @@ def weights(res, prims):
     return w, 1.0 - np.asarray(res["at"].trans[:, -1])
 
 
-@pytest.mark.parametrize(("cutoff", "variant"), [("paper", "hybrid"), ("exact", "aabb")])
+# exact-aabb is slow: the cut is the sink's, whatever the tree's leaf boxes; [paper-hybrid]
+# covers all-opaque hair, test_mixed_opacity...[exact] the cut under the exact rule.
+@pytest.mark.parametrize(("cutoff", "variant"), [
+    ("paper", "hybrid"), pytest.param("exact", "aabb", marks=pytest.mark.slow)])
 def test_all_opaque_image_is_unchanged_and_the_nearest_hit_is_the_oracles(cutoff, variant):
     want, got = walk("always", cutoff, False, variant), walk("always", cutoff, True, variant)
     prims = prims_of("always")
@@ -132,7 +138,7 @@ def test_mixed_opacity_keeps_every_fragment_in_front_of_the_first_opaque_one(cut
 
 def test_hair_with_no_opaque_segment_walks_as_without_the_cut():
     assert prims_of("looked-up").opacity == "per-segment"  # looked up, never found
-    a, b = walk("looked-up", "exact", True), walk("looked-up", "exact", False)
+    a, b = walk("looked-up", "exact", True, buf=0), walk("looked-up", "exact", False, buf=0)
     assert sorted(a) == sorted(b)
     for key in a:
         jax.tree_util.tree_map(np.testing.assert_array_equal, a[key], b[key])

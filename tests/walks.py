@@ -54,3 +54,27 @@ def run(make, *args, capacity, num=None, plain=False, idle=False, traced=None, *
     static = {**defaults, **static}
     program = _program(make, tuple(sorted(static.items())), (capacity, plain, idle))
     return jax.tree_util.tree_map(np.asarray, program(num, args, traced))
+
+
+FLUSHES = []  # one entry per pool-wide hit-buffer flush of a kernel made by ``counted(make)``
+
+
+@functools.cache
+def counted(make):
+    """``make`` whose buffered kernels report each flush they run (a host callback in the taken
+    branch) into ``FLUSHES``: one maker, so the programs its kernels compile to are shared."""
+
+    @functools.wraps(make)
+    def counted_make(*args, **kw):
+        kern = make(*args, **kw)
+        if kern.flush is None:
+            return kern
+        flush = kern.flush
+
+        def flush_counted(lane):
+            jax.debug.callback(lambda: FLUSHES.append(1))
+            return flush(lane)
+
+        return kern._replace(flush=flush_counted)
+
+    return counted_make
