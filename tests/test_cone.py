@@ -77,29 +77,78 @@ def run(kernel, plain=False):
 
 
 @functools.cache
+def _cone_walker(variant, coverage, cutoff, plain, rule, m):
+    """The jitted cone walk for one setting of the statics; the cones are its inputs, so the
+    zero-spread cones run the same compiled walk as the real ones."""
+    trees, prims, _, _ = scene()
+
+    def walk(o, d, tan):
+        kern = cone_kernel(trees[variant], prims, o, d, tan, k=K, cutoff=cutoff,
+                           coverage=coverage, coverage_rule=rule, q=Q, nodes_per_step=m)
+        return run(kern, plain)
+
+    return jax.jit(walk)
+
+
+@functools.cache
 def cone_walk(variant, coverage, cutoff="exact", zero=False, plain=False, rule=True,
               m=NODES_PER_STEP):
-    trees, prims, _, (o, d, tan) = scene()
+    _, _, _, (o, d, tan) = scene()
     tan = np.zeros_like(tan) if zero else tan
-    kern = cone_kernel(trees[variant], prims, jnp.asarray(o), jnp.asarray(d), jnp.asarray(tan),
-                       k=K, cutoff=cutoff, coverage=coverage, coverage_rule=rule, q=Q,
-                       nodes_per_step=m)
-    return jax.tree_util.tree_map(np.asarray, jax.jit(lambda: run(kern, plain))())
+    walk = _cone_walker(variant, coverage, cutoff, plain, rule, m)
+    return jax.tree_util.tree_map(np.asarray, walk(jnp.asarray(o), jnp.asarray(d),
+                                                   jnp.asarray(tan)))
+
+
+@functools.cache
+def ray_walk(variant):
+    """The closest-k ray walk of the cones' axes (the exact cut-off)."""
+    trees, prims, _, (o, d, _) = scene()
+    kern = closest_kernel(trees[variant], prims, jnp.asarray(o), jnp.asarray(d), k=K,
+                          cutoff="exact")
+    return jax.tree_util.tree_map(np.asarray, jax.jit(lambda: run(kern))())
+
+
+# The prim_coverage settings checked here. They compile as one program (``_coverages``), for
+# the scene's C x E cones and segments; smaller sets of cones and segments are padded to it.
+COVERAGES = (("rays5", True), ("rays5", False), ("analytic", True))
+
+
+@jax.jit
+def _coverages(p0, p1, r, ends, o, d, tan):
+    """Each COVERAGES setting's ``ConeHit`` of every cone [C] (apex o, axis d, tan) and segment
+    [E]: a dict of [C, E, ...]."""
+    prims = Prims(p0, p1, r, None, None, ends=ends)
+
+    def one(o1, d1, t1, p):
+        return {f"{c}_{rule}": prim_coverage(prims, ends, p, (o1[0], o1[1], o1[2]),
+                                             (d1[0], d1[1], d1[2]), t1, coverage=c,
+                                             coverage_rule=rule, q=Q)
+                for c, rule in COVERAGES}
+
+    return jax.vmap(jax.vmap(one, in_axes=(None, None, None, 0)),
+                    in_axes=(0, 0, 0, None))(o, d, tan, jnp.arange(p0.shape[0]))
+
+
+def coverages(prims, cones, coverage, rule):
+    """``_coverages`` of ``prims`` (up to E segments) and ``cones`` (o, d, tan: up to C), padded
+    to (C, E) by repeating the first ones; the ``ConeHit`` [cones, prims] of one setting."""
+    ends = strand_ends(prims)
+    n, m = prims.p0.shape[0], cones[0].shape[0]
+    assert n <= E and m <= C
+    pad = lambda a, size: np.concatenate([np.asarray(a), np.repeat(np.asarray(a)[:1],
+                                                                   size - len(a), 0)])
+    seg = [pad(a, E) for a in (prims.p0, prims.p1, prims.radius, ends)]
+    res = _coverages(*seg, *(pad(a, C) for a in cones))[f"{coverage}_{rule}"]
+    return jax.tree_util.tree_map(lambda a: np.asarray(a)[:m, :n], res)
 
 
 @functools.cache
 def brute_force(coverage, rule=True):
     """Every cone's coverage of every segment: (hit [C, E], depth [C, E], f [C, E])."""
-    _, prims, _, (o, d, tan) = scene()
-    ends = strand_ends(prims)
-
-    def one(o1, d1, t1, p):
-        ch = prim_coverage(prims, ends, p, (o1[0], o1[1], o1[2]), (d1[0], d1[1], d1[2]), t1,
-                           coverage=coverage, coverage_rule=rule, q=Q)
-        return ch.hit, ch.depth, ch.coverage
-
-    f = jax.jit(jax.vmap(jax.vmap(one, in_axes=(None, None, None, 0)), in_axes=(0, 0, 0, None)))
-    return jax.tree_util.tree_map(np.asarray, f(o, d, tan, jnp.arange(E)))
+    _, prims, _, cones = scene()
+    ch = coverages(prims, cones, coverage, rule)
+    return ch.hit, ch.depth, ch.coverage
 
 
 def test_strand_end_flags_from_adjacency_match_the_strand_index():
@@ -171,23 +220,22 @@ def test_paper_cutoff_finds_the_nearest_and_only_real_fragments():
         assert set(near.tolist()) <= set(found.tolist())
 
 
-# the hybrid case is slow: test_traverse and test_obb_storage check its OBB walks for the ray
+# the hybrid case is slow: test_traverse and test_obb_storage check its OBB walks for the ray;
+# without the paper's rule is slow: the walk is the same, only the leaf test differs, and
+# test_single_cylinder_rays5_is_the_count_of_spiral_rays_in_the_band checks that leaf test
+@pytest.mark.parametrize("rule", [True, pytest.param(False, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("variant", ["aabb", pytest.param("hybrid", marks=pytest.mark.slow)])
-def test_zero_spread_rays5_is_the_ray_walk(variant):
+def test_zero_spread_rays5_is_the_ray_walk(variant, rule):
     """tan_half = 0: all 5 spiral rays are the axis ray, f = 1, the same walk as closest-k."""
-    trees, prims, _, (o, d, _) = scene()
-    kern = closest_kernel(trees[variant], prims, jnp.asarray(o), jnp.asarray(d), k=K,
-                          cutoff="exact")
-    ray = jax.tree_util.tree_map(np.asarray, jax.jit(lambda: run(kern))())
-    for rule in (True, False):
-        cone = cone_walk(variant, "rays5", zero=True, rule=rule)
-        np.testing.assert_array_equal(cone["frag_prim"], ray["frag_prim"])
-        # Depths within an ulp or two: a spiral ray's direction d + 0 v is re-normalised.
-        np.testing.assert_allclose(cone["frag_t"], ray["frag_t"], rtol=1e-6)
-        np.testing.assert_array_equal(cone["frag_f"], (ray["frag_prim"] >= 0).astype(np.float32))
-        np.testing.assert_array_equal(cone["tests"], ray["tests"])
-        for a, b in zip(cone["at"], ray["at"]):
-            np.testing.assert_allclose(a, b, rtol=1e-6)
+    ray = ray_walk(variant)
+    cone = cone_walk(variant, "rays5", zero=True, rule=rule)
+    np.testing.assert_array_equal(cone["frag_prim"], ray["frag_prim"])
+    # Depths within an ulp or two: a spiral ray's direction d + 0 v is re-normalised.
+    np.testing.assert_allclose(cone["frag_t"], ray["frag_t"], rtol=1e-6)
+    np.testing.assert_array_equal(cone["frag_f"], (ray["frag_prim"] >= 0).astype(np.float32))
+    np.testing.assert_array_equal(cone["tests"], ray["tests"])
+    for a, b in zip(cone["at"], ray["at"]):
+        np.testing.assert_allclose(a, b, rtol=1e-6)
     assert (ray["frag_prim"][:, 0] >= 0).sum() > C // 3
 
 
@@ -200,10 +248,8 @@ def test_zero_spread_analytic_is_the_ray_walk():
     joint), the wedge gap outside a bend. Both regions lie within r of a projected endpoint, so
     the lists agree except for rays passing that close to an endpoint of the segment at issue.
     """
-    trees, prims, _, (o, d, _) = scene()
-    kern = closest_kernel(trees["aabb"], prims, jnp.asarray(o), jnp.asarray(d), k=K,
-                          cutoff="exact")
-    ray = jax.tree_util.tree_map(np.asarray, jax.jit(lambda: run(kern))())
+    _, prims, _, (o, d, _) = scene()
+    ray = ray_walk("aabb")
     cone = cone_walk("aabb", "analytic", zero=True)
     same = (cone["frag_prim"] == ray["frag_prim"]).all(axis=1)
     assert same.mean() >= 0.8, same.mean()
@@ -232,16 +278,24 @@ def test_hybrid_tree_plain_loop_and_one_node_per_step_give_the_same_fragments(co
     hyb = cone_walk("hybrid", coverage)
     plain = cone_walk("aabb", coverage, plain=True)
     single = cone_walk("aabb", coverage, m=1)
-    three = cone_walk("aabb", coverage, m=3)
     for key in ("frag_t", "frag_prim", "frag_f", "tests", "overflow"):
         np.testing.assert_array_equal(aabb[key], plain[key])
         np.testing.assert_array_equal(aabb[key], single[key])
-        np.testing.assert_array_equal(aabb[key], three[key])
     np.testing.assert_array_equal(aabb["frag_prim"], hyb["frag_prim"])
     np.testing.assert_array_equal(aabb["frag_f"], hyb["frag_f"])
     np.testing.assert_allclose(aabb["frag_t"], hyb["frag_t"], rtol=1e-6)
     # OBB leaves cull coverage tests that loose AABBs let through.
     assert hyb["tests"][:, 1].sum() < aabb["tests"][:, 1].sum()
+
+
+# slow: one and NODES_PER_STEP node tests per step are checked against each other above (the
+# cone query's part), and test_traverse checks three per step for the same walk engine
+@pytest.mark.slow
+def test_three_nodes_per_step_give_the_same_fragments():
+    aabb = cone_walk("aabb", "rays5")
+    three = cone_walk("aabb", "rays5", m=3)
+    for key in ("frag_t", "frag_prim", "frag_f", "tests", "overflow"):
+        np.testing.assert_array_equal(aabb[key], three[key])
 
 
 # One cone (apex 0, axis +z, tan 0.01: disc radius R = 0.1 at depth 10) and a long cylinder of
@@ -264,14 +318,11 @@ def cylinder_cases():
     p0, p1 = (np.asarray(a, np.float32) for a in (p0, p1))
     r = np.full(len(CYL_CASES), R_CYL / 2, np.float32)
     prims = Prims(jnp.asarray(p0), jnp.asarray(p1), jnp.asarray(r), None, None)
-    ends = strand_ends(prims)
+    cone = (np.zeros((1, 3), np.float32), np.array([[0.0, 0.0, 1.0]], np.float32),
+            np.full(1, TAN_CYL, np.float32))
 
     def cov(coverage, rule):
-        def one(p):
-            return prim_coverage(prims, ends, p, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0),
-                                 jnp.float32(TAN_CYL), coverage=coverage, coverage_rule=rule,
-                                 q=Q)
-        return jax.tree_util.tree_map(np.asarray, jax.jit(jax.vmap(one))(jnp.arange(len(r))))
+        return jax.tree_util.tree_map(lambda a: a[0], coverages(prims, cone, coverage, rule))
 
     exact = np.array([coverage_exact_np((np.zeros(3), np.array([0.0, 0, 1]), TAN_CYL, 0.0),
                                         p0[i], p1[i], r[i], n=1 << 17)

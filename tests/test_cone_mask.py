@@ -10,18 +10,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from cone_cases import ANALYTIC, CHORD, MASK, cases, check_points, finite, unit
 from test_cone import E2E, e2e_render
-from test_coverage import ANALYTIC, T, _wrap, cases, check_points, finite, padded, unit
 
 from hairjax.config import ConfigError, config_from_dict
-from hairjax.geometry import Cone, cone_coverage_analytic
 from hairjax.geometry.obb import onb
 from hairjax.oracle import ray_cylinder_np
-from hairjax.render.mask import MASK_POINTS, disc_mask, mask_offsets, mask_visibility
+from hairjax.render.mask import MASK_POINTS, mask_offsets, mask_visibility
 from hairjax.render.shade import composite
 from hairjax.traverse.prims import Prims
-
-CHORD = _wrap(cone_coverage_analytic, k=4, points="chord")
 
 
 def test_chord_points_same_fragment_as_spiral_and_on_the_visible_surface():
@@ -127,10 +124,6 @@ def _mask_rays(o, d, tan_a):
                                                 + off[None, :, 1:] * e2[:, None])
 
 
-MASK = padded(jax.jit(jax.vmap(lambda o, d, tan_a, p0, p1, r, e0, e1: disc_mask(
-    Cone(T(o), T(d), tan_a, 0.0), T(p0), T(p1), r, mask_offsets(), e0, e1))))
-
-
 def test_disc_mask_points_are_the_rays_that_hit_the_hair():
     """A mask point is covered exactly when its ray from the apex hits the cylinder (float64
     oracle), except within a rounding margin of the silhouette and near the caps, where the
@@ -141,7 +134,7 @@ def test_disc_mask_points_are_the_rays_that_hit_the_hair():
                  beta=rng.uniform(-0.5, 0.5, n), s0=rng.uniform(-3, 0.5, n),
                  s1=rng.uniform(0.6, 3, n), end0=False, end1=False)
     o, d, tan_a, _, p0, p1, r = args[:7]
-    got = MASK(o, d, tan_a, p0, p1, r, args[9], args[10])
+    got = MASK(*args)
     dirs = _mask_rays(o.astype(np.float64), d.astype(np.float64), tan_a.astype(np.float64))
     dn = dirs / np.linalg.norm(dirs, axis=-1, keepdims=True)
     hit, _, _, _ = ray_cylinder_np(np.broadcast_to(o[:, None], dn.shape), dn, p0[:, None],
@@ -182,14 +175,21 @@ def _two_hair_prims(depths, offsets, radii, tau):
                  ends=jnp.asarray(np.full(len(depths), 3, np.int8)))
 
 
+HAIRS = 3  # every _vis call: this many hairs and one more slot, so one compile serves them all
+
+
 @functools.cache
 def _vis(depths, offsets, radii, tau):
-    prims = _two_hair_prims(depths, offsets, radii, tau)
+    """Visibilities [HAIRS + 1] of the hairs' fragments in depth order, then empty slots (-1).
+
+    Fewer hairs than HAIRS: copies of the first one fill the prims, referenced by no slot."""
+    n = len(depths)
+    pad = lambda a: tuple(a) + (a[0],) * (HAIRS - n)
+    prims = _two_hair_prims(pad(depths), pad(offsets), pad(radii), pad(tau))
     o = jnp.zeros((1, 3), jnp.float32)
     d = jnp.asarray([[0.0, 0.0, 1.0]], jnp.float32)
-    k = len(depths) + 1  # one empty slot
-    prim = jnp.asarray([list(range(len(depths))) + [-1]], jnp.int32)
-    return np.asarray(jax.jit(mask_visibility)(prims, o, d, jnp.full((1,), 0.01), prim))[0], k
+    prim = jnp.asarray([list(range(n)) + [-1] * (HAIRS + 1 - n)], jnp.int32)
+    return np.asarray(jax.jit(mask_visibility)(prims, o, d, jnp.full((1,), 0.01), prim))[0]
 
 
 def test_mask_visibility_tells_behind_from_side_by_side():
@@ -197,13 +197,13 @@ def test_mask_visibility_tells_behind_from_side_by_side():
     sees exactly the front one's transparency. Side by side: it is fully visible. AT would
     give both 1 - f (1 - tau) for coverage f."""
     tau = (0.25, 0.5)
-    vis, k = _vis((10.0, 20.0), (0.3, 0.3), (0.2, 0.2), tau)
-    assert vis.shape == (k,)
-    np.testing.assert_allclose(vis, [1.0, 0.25, 0.0], atol=1e-6)
-    vis, _ = _vis((10.0, 20.0), (0.3, -0.3), (0.2, 0.2), tau)
-    np.testing.assert_allclose(vis, [1.0, 1.0, 0.0], atol=1e-6)
+    vis = _vis((10.0, 20.0), (0.3, 0.3), (0.2, 0.2), tau)
+    assert vis.shape == (HAIRS + 1,)
+    np.testing.assert_allclose(vis, [1.0, 0.25, 0.0, 0.0], atol=1e-6)
+    vis = _vis((10.0, 20.0), (0.3, -0.3), (0.2, 0.2), tau)
+    np.testing.assert_allclose(vis, [1.0, 1.0, 0.0, 0.0], atol=1e-6)
     # half behind: a wide front hair over both mask rows of a thin back one, then three hairs
-    vis, _ = _vis((10.0, 20.0, 30.0), (0.0, 0.0, 0.0), (1.0, 0.2, 0.2), (0.5, 0.5, 0.5))
+    vis = _vis((10.0, 20.0, 30.0), (0.0, 0.0, 0.0), (1.0, 0.2, 0.2), (0.5, 0.5, 0.5))
     np.testing.assert_allclose(vis, [1.0, 0.5, 0.25, 0.0], atol=1e-6)
 
 
@@ -218,7 +218,7 @@ def test_mask_visibility_of_a_hair_between_the_points_is_the_mean():
             prims_cover = v
             break
     assert prims_cover is not None
-    vis, _ = _vis((10.0, 20.0), (0.0, float(prims_cover)), (0.35, 0.001), (0.0, 0.5))
+    vis = _vis((10.0, 20.0), (0.0, float(prims_cover)), (0.35, 0.001), (0.0, 0.5))
     covered = np.sum(np.abs(off[:, 1]) <= 0.35)
     np.testing.assert_allclose(vis[:2], [1.0, 1.0 - covered / MASK_POINTS], atol=1e-6)
 
@@ -277,13 +277,17 @@ def test_frag_vis_only_when_the_mask_composite_is_asked_for():
     scene = e2e_scene()
     px = jnp.arange(1024, dtype=jnp.int32) % 32  # the whole 32x32 image, one cone per pixel
     py = jnp.arange(1024, dtype=jnp.int32) // 32
+    args = (scene.tree, scene.prims, scene.camera, px, py, jnp.zeros_like(px), jnp.int32(1),
+            jnp.int32(0))
     for comp, present in (("at", False), ("mask", True)):
         cfg = config_from_dict({**E2E, "render": {"method": "cone", "rate": 1,
                                                   "coverage": "analytic", "composite": comp}})
-        frags = cone_trace_fn(cfg)(scene.tree, scene.prims, scene.camera, px, py,
-                                   jnp.zeros_like(px), jnp.int32(1), jnp.int32(0))
-        assert (frags.frag_vis is not None) is present
+        trace = cone_trace_fn(cfg)
+        # the output's structure (frag_vis or None) needs no compile: eval_shape traces only
+        assert (jax.eval_shape(trace, *args).frag_vis is not None) is present
         if present:
+            frags = trace(*args)
+            assert frags.frag_vis is not None
             v = np.asarray(frags.frag_vis)
             ok = np.asarray(frags.frag_prim) >= 0
             assert v.shape == ok.shape and np.all(v[~ok] == 0)

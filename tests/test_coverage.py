@@ -9,95 +9,28 @@ import math
 import jax
 import numpy as np
 import pytest
-
-from hairjax.geometry import (
-    Cone,
-    cone_coverage_analytic,
-    cone_coverage_rays5,
-    disc_rect_fraction,
-    ray_cylinder,
-    spiral_offsets,
+from cone_cases import (
+    ANALYTIC,
+    AXIS_RAY,
+    RAYS5,
+    TBIG,
+    cases,
+    check_points,
+    finite,
+    padded,
+    unit,
 )
+
+from hairjax.geometry import disc_rect_fraction, spiral_offsets
 from hairjax.oracle import band_fraction_np, coverage_exact_np, coverage_mc_np
 
-TBIG = 1e30
 N_EXACT = 1 << 17
-
-
-def T(a):
-    return tuple(a[..., k] for k in range(3))
-
-
-PAD = 1024  # every batch is padded to this size: one compilation per function
-
-
-def _wrap(fn, **kw):
-    def one(o, d, tan_a, r0, p0, p1, r, tmin, tmax, end0, end1):
-        cone = Cone(T(o), T(d), tan_a, r0)
-        if fn is cone_coverage_analytic:
-            kw2 = dict(kw, end0=end0, end1=end1)
-        else:
-            kw2 = kw
-        return fn(cone, T(p0), T(p1), r, tmin, tmax, **kw2)
-
-    return padded(jax.jit(jax.vmap(one)))
-
-
-def padded(jitted):
-    """Call ``jitted`` on the args padded (by repeating row 0) to PAD rows; slice back."""
-
-    def call(*args):
-        n = np.shape(args[0])[0]
-        assert n <= PAD
-        pad = [np.concatenate([a, np.repeat(np.asarray(a)[:1], PAD - n, 0)]) for a in args]
-        return jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], jitted(*pad))
-
-    return call
-
-
-ANALYTIC = _wrap(cone_coverage_analytic, k=4)
-RAYS5 = {
-    (k, rule): _wrap(cone_coverage_rays5, k=k, paper_rule=rule)
-    for k in (3, 4)
-    for rule in (True, False)
-}
-AXIS_RAY = padded(
-    jax.jit(jax.vmap(lambda o, d, p0, p1, r: ray_cylinder(T(o), T(d), T(p0), T(p1), r, 0.0, TBIG)))
-)
 RECT = padded(jax.jit(jax.vmap(disc_rect_fraction)))
-
-
-def unit(v):
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
-
-
-def cases(
-    rng, n, off, r, beta=0.0, s0=-4.0, s1=4.0, tau=100.0, tan_a=0.01, r0=0.0, end0=True, end1=True
-):
-    """n cones (random apex and axis) and segments given in the disc frame at depth tau: the
-    segment axis passes at signed offset ``off`` from the cone axis, along cos(beta) e1 +
-    sin(beta) d, from parameter s0 to s1 (the disc's u coordinate when beta = 0)."""
-    bc = lambda x: np.broadcast_to(np.asarray(x, np.float64), (n,))
-    o = rng.normal(size=(n, 3)) * 10
-    d = unit(rng.normal(size=(n, 3)))
-    e1 = unit(np.cross(d, rng.normal(size=(n, 3))))
-    e2 = np.cross(d, e1)
-    b = bc(beta)[:, None]
-    w = np.cos(b) * e1 + np.sin(b) * d
-    c = o + bc(tau)[:, None] * d + bc(off)[:, None] * e2
-    p0, p1 = c + bc(s0)[:, None] * w, c + bc(s1)[:, None] * w
-    arrs = [o, d, bc(tan_a), bc(r0), p0, p1, bc(r), np.zeros(n), np.full(n, TBIG)]
-    return [a.astype(np.float32) for a in arrs] + [np.full(n, end0), np.full(n, end1)]
 
 
 def exact(args, i):
     o, d, tan_a, r0, p0, p1, r = (a[i] for a in args[:7])
     return coverage_exact_np((o, d, tan_a, r0), p0, p1, r, n=N_EXACT)
-
-
-def finite(res):
-    for x in res:
-        assert np.isfinite(np.asarray(x, np.float64)).all()
 
 
 def test_spiral_offsets_are_the_papers():
@@ -249,25 +182,6 @@ def test_rays5_statistics_and_paper_rule():
             assert np.all(depth[kept] <= t[kept].min(1, where=valid[kept], initial=TBIG) + 1e-5)
 
 
-def check_points(res, args, valid):
-    """Valid shading points lie on the cylinder surface, with unit normals, at axial depth t."""
-    o, d, p0, p1, r = (args[i].astype(np.float64) for i in (0, 1, 4, 5, 6))
-    p = np.stack([np.asarray(x) for x in (res.px, res.py, res.pz)], -1)
-    nrm = np.stack([np.asarray(x) for x in (res.nx, res.ny, res.nz)], -1)
-    w = unit(p1 - p0)[:, None]
-    rel = p - p0[:, None]
-    z = np.sum(rel * w, -1)
-    rad = np.linalg.norm(rel - z[..., None] * w, axis=-1)
-    length = np.linalg.norm(p1 - p0, axis=1)[:, None]
-    tol = 1e-4 * (1 + np.linalg.norm(p0 - o, axis=1))[:, None]
-    on_side = np.abs(rad - r[:, None]) <= tol
-    on_cap = (np.minimum(np.abs(z), np.abs(z - length)) <= tol) & (rad <= r[:, None] + tol)
-    assert np.all((on_side | on_cap)[valid])
-    assert np.all(np.abs(np.linalg.norm(nrm, axis=-1) - 1)[valid] < 1e-5)
-    depth = np.sum((p - o[:, None]) * d[:, None], -1)
-    assert np.all((np.abs(depth - np.asarray(res.t)) <= tol)[valid])
-
-
 def test_analytic_fallback_shading_point_for_thin_hair():
     rng = np.random.default_rng(5)
     n = 512
@@ -324,7 +238,7 @@ def test_zero_spread_is_the_ray_and_degenerate_cases_are_finite():
     rng = np.random.default_rng(7)
     n = 256
     args = cases(rng, n, rng.uniform(-1, 1, n), 0.5, tan_a=0.0, s0=rng.uniform(-1, 0.5, n))
-    ray = AXIS_RAY(args[0], args[1], args[4], args[5], args[6])
+    ray = AXIS_RAY(*args)
     h_ray = np.asarray(ray[0])
     ana, r5 = ANALYTIC(*args), RAYS5[(4, False)](*args)
     finite(ana)
