@@ -269,31 +269,66 @@ def test_mask_composite_and_chord_points_end_to_end():
     assert E2E["image"]["width"] == at.image.shape[1]
 
 
-def test_frag_vis_only_when_the_mask_composite_is_asked_for():
+def _frag_vis_checks(v, prim):
+    """What a cone's mask visibilities [S, K] of its fragments ``prim`` [S, K] must satisfy."""
+    ok = prim >= 0
+    assert v.shape == ok.shape and np.all(v[~ok] == 0)
+    assert ok.sum() > 100 and np.all((v >= 0) & (v <= 1))
+    np.testing.assert_array_equal(v[ok[:, 0], 0], 1.0)  # nothing in front of the nearest
+    assert v[ok].min() < 0.9
+
+
+def _frag_vis_pass():
+    """The whole 32x32 image of test_cone's end-to-end scene, one cone per pixel: the trace
+    pass's inputs and the pass for a composite."""
     from test_cone import e2e_scene
 
     from hairjax.render.conetrace import cone_trace_fn
 
     scene = e2e_scene()
-    px = jnp.arange(1024, dtype=jnp.int32) % 32  # the whole 32x32 image, one cone per pixel
+    px = jnp.arange(1024, dtype=jnp.int32) % 32
     py = jnp.arange(1024, dtype=jnp.int32) // 32
     args = (scene.tree, scene.prims, scene.camera, px, py, jnp.zeros_like(px), jnp.int32(1),
             jnp.int32(0))
+
+    def trace(comp):
+        return cone_trace_fn(config_from_dict({**E2E, "render": {
+            "method": "cone", "rate": 1, "coverage": "analytic", "composite": comp}}))
+
+    return args, trace
+
+
+def test_frag_vis_only_when_the_mask_composite_is_asked_for():
+    # the pass's output structure needs no compile (eval_shape traces only); the values are
+    # checked on real fragments below and, through the pass itself, by the slow test after it
+    args, trace = _frag_vis_pass()
     for comp, present in (("at", False), ("mask", True)):
-        cfg = config_from_dict({**E2E, "render": {"method": "cone", "rate": 1,
-                                                  "coverage": "analytic", "composite": comp}})
-        trace = cone_trace_fn(cfg)
-        # the output's structure (frag_vis or None) needs no compile: eval_shape traces only
-        assert (jax.eval_shape(trace, *args).frag_vis is not None) is present
+        frags = jax.eval_shape(trace(comp), *args)
+        assert (frags.frag_vis is not None) is present
         if present:
-            frags = trace(*args)
-            assert frags.frag_vis is not None
-            v = np.asarray(frags.frag_vis)
-            ok = np.asarray(frags.frag_prim) >= 0
-            assert v.shape == ok.shape and np.all(v[~ok] == 0)
-            assert ok.sum() > 100 and np.all((v >= 0) & (v <= 1))
-            np.testing.assert_array_equal(v[ok[:, 0], 0], 1.0)  # nothing in front of the nearest
-            assert v[ok].min() < 0.9
+            assert frags.frag_vis.shape == frags.frag_prim.shape
+            assert frags.frag_vis.dtype == jnp.float32
+
+
+def test_mask_visibility_of_the_cone_walks_fragments():
+    """mask_visibility (what the trace pass fills frag_vis with) of test_cone's cone walk."""
+    from test_cone import cone_walk, scene
+
+    _, prims, _, (o, d, tan) = scene()
+    prim = cone_walk("aabb", "analytic")["frag_prim"]
+    v = np.asarray(jax.jit(mask_visibility)(prims, jnp.asarray(o), jnp.asarray(d),
+                                            jnp.asarray(tan), jnp.asarray(prim)))
+    _frag_vis_checks(v, prim)
+
+
+# slow (a compile of the whole trace pass): test_frag_vis_only_when_the_mask_composite_is_asked_for
+# checks its output structure, test_mask_visibility_of_the_cone_walks_fragments the values of
+# the function it calls, test_mask_composite_works_with_the_five_ray_coverage_too its use
+@pytest.mark.slow
+def test_frag_vis_values_of_the_trace_pass():
+    args, trace = _frag_vis_pass()
+    frags = trace("mask")(*args)
+    _frag_vis_checks(np.asarray(frags.frag_vis), np.asarray(frags.frag_prim))
 
 
 def test_mask_composite_works_with_the_five_ray_coverage_too():
