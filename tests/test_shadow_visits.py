@@ -1,5 +1,6 @@
 """The shadow-ray visit counters (hairjax.traverse.visits): the same walk as the any-hit
-kernel, and counts that add up to its own ``tests`` counters."""
+kernel, and counts that add up to its own ``tests`` counters; the renderer's walk, whose leaf
+boxes gate their cylinder tests, against the walk that tests every leaf's cylinder."""
 
 import jax
 import jax.numpy as jnp
@@ -26,7 +27,8 @@ def test_counts_add_up_to_the_walks_own_counters():
     dmax = int(depth.max()) + 1
     run = jax.jit(lambda kern: run_pool(kern, R, R, lanes=64, refill_every=3)[0],
                   static_argnums=0)
-    base = jax.tree_util.tree_map(np.asarray, run(shadow_kernel_of(tree, prims, ray_of)))
+    base = jax.tree_util.tree_map(np.asarray, run(shadow_kernel_of(tree, prims, ray_of,
+                                                                   leaf_box=False)))
     got = jax.tree_util.tree_map(np.asarray, run(visits.shadow_visit_kernel(
         tree, prims, ray_of, depth, dmax)))
     np.testing.assert_array_equal(got["trans"], base["trans"])  # the same walk
@@ -43,6 +45,17 @@ def test_counts_add_up_to_the_walks_own_counters():
     assert (got["leaf_box_no_hit"] > 0).any() and (tally[:, 3].sum(axis=1) > 0).any()
     # depths: the root is the only node at 0, every internal node has two children one deeper
     assert (depth == 0).sum() == 1 and (tally[:, 0, 0] + tally[:, 1, 0] == 1).all()
+    # The renderer's walk: a leaf's cylinder is tested only inside its AABB. The same visits
+    # and the same transmittance, bit for bit (a box holds its cylinder, and the order of the
+    # hits is the walk's, which the gate does not change), with one cylinder test per leaf box
+    # entered, but the own segment's.
+    gated = jax.tree_util.tree_map(np.asarray, run(shadow_kernel_of(tree, prims, ray_of)))
+    np.testing.assert_array_equal(gated["trans"], base["trans"])
+    np.testing.assert_array_equal(gated["tests"][:, 0], base["tests"][:, 0])
+    entered = tally[:, 2].sum(axis=1)
+    assert ((entered - gated["tests"][:, 1] >= 0) & (entered - gated["tests"][:, 1] <= 1)).all()
+    assert gated["tests"][:, 1].sum() < base["tests"][:, 1].sum()
+    assert (base["trans"] < 1).any() and (base["trans"] > 0).any()  # hits, and light through
     ratio = visits.volume_ratios(tree, p0, p1, r)
     leaf = np.asarray(tree.prim) >= 0
     assert (ratio[leaf] >= 4 / np.pi * 0.999).all()  # a box holds its cylinder

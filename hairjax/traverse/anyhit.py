@@ -4,15 +4,20 @@ A query of its own on the walk engine (``hairjax.traverse.walk``), as pbrt keeps
 beside Intersect: its hits go to the transmittance sink (``sinks.transmittance``: no list, no
 cut-off, and the lane stops once the product falls below ``threshold``).
 
-A leaf's box is not tested, its cylinder is (``Query.leaf_box`` False). In the threaded walk a
-leaf's next node is i + 1 whether its box is hit or not, so a leaf's box would only decide
-whether to run the cylinder test, and under vmap every lane runs that test on every step anyway.
-A shadow ray has no cut-off, and a box holds its cylinder, so gating by the box would change no
-hit and only cost the step a box test (for a hybrid OBB leaf, a frame built and a ray
-transformed: on opaque straight.hair, cone 2x2 at 128x128, the hybrid's transmittance pass took
-1.5x the AABB tree's). Internal nodes keep their AABB test. So the walk, and its result, are the
-same for an AABB and a hybrid tree of the same topology (tests/test_traverse.py); the hybrid's
-OBBs serve the closest-k walks, where a leaf box compares its entry with the cut-off.
+A leaf's AABB gates its cylinder test (``Query.leaf_box``), as an internal node's gates its
+subtree. A box holds its cylinder (grown by the radius, and the slab test is conservative), so
+the gate changes no hit and no order, and the transmittance is bit-identical to testing every
+leaf's cylinder (tests/test_shadow_visits.py). What it changes is the step: a step ends at
+the first leaf it enters, and 53% of the leaves a shadow ray reaches are boxes it misses
+(default scene, ``python -m hairjax.bench.shadow_visits``), so without the gate those leaves
+ended steps for a cylinder test that could not hit. On the default job the transmittance pass
+takes 0.92x the time of the ungated walk (3.59 vs 3.91 s and 5.62 vs 6.11 s, medians of 3 in
+two alternating rounds), image bit-identical. A hybrid tree's OBB leaves are gated by their
+world AABB, not their OBB: the OBB test (a frame built, the ray transformed) cost the hybrid's
+transmittance pass 1.5x on opaque straight.hair, cone 2x2 at 128x128. So the walk, and its
+result, are the same for an AABB and a hybrid tree of the same topology
+(tests/test_traverse.py); the hybrid's OBBs serve the closest-k walks, where a leaf box
+compares its entry with the cut-off.
 
 Only ~14% of a shadow ray's visits are leaves (default scene), so a step makes up to
 ``NODES_PER_STEP`` visits before its one cylinder test: on the default scene's 1.2M shadow rays
@@ -44,10 +49,11 @@ def shadow_kernel(tree, prims, origins, dirs, tmaxs, skip_prims, *, threshold=0.
                             threshold=threshold, nodes_per_step=nodes_per_step)
 
 
-def shadow_query(tree, prims, ray_of):
+def shadow_query(tree, prims, ray_of, *, leaf_box=True):
     """``walk.Query`` of the shadow rays ``ray_of(item) -> (origin [3], unit dir [3], tmax,
-    skip prim)``: AABB tests of internal nodes, the cylinder of every leaf reached but the
-    one the ray leaves."""
+    skip prim)``: AABB tests of every node, then the cylinder of each leaf whose box the ray
+    enters but the one it leaves. ``leaf_box`` False: every leaf reached is cylinder-tested,
+    its box not (the same hits; ``hairjax.traverse.visits`` counts that walk)."""
 
     def bind(ray):
         o3, d3, tmax, skip = ray
@@ -61,14 +67,16 @@ def shadow_query(tree, prims, ray_of):
 
         return Probe(lambda i, tmax: node_aabb_hit(tree, i, o, inv, tmax), leaf, tmax)
 
-    return Query(ray_of, bind, leaf_box=False)
+    return Query(ray_of, bind, leaf_box=leaf_box)
 
 
-def shadow_kernel_of(tree, prims, ray_of, *, threshold=0.05, nodes_per_step=NODES_PER_STEP):
+def shadow_kernel_of(tree, prims, ray_of, *, threshold=0.05, nodes_per_step=NODES_PER_STEP,
+                     leaf_box=True):
     """``shadow_kernel`` whose rays come from ``ray_of(item) -> (origin [3], unit dir [3], tmax,
     skip prim)``, made when a lane takes the item: a queue of mostly empty slots then costs its
-    real rays alone (``passes.transmittance_pass``)."""
+    real rays alone (``passes.transmittance_pass``). ``leaf_box``: see ``shadow_query``."""
     if nodes_per_step < 1:
         raise ValueError(f"nodes_per_step must be >= 1, got {nodes_per_step}")
     sink = sinks.transmittance(tau=prims.tau, threshold=threshold)
-    return walk_kernel(tree, shadow_query(tree, prims, ray_of), sink, nodes_per_step)
+    return walk_kernel(tree, shadow_query(tree, prims, ray_of, leaf_box=leaf_box), sink,
+                       nodes_per_step)

@@ -4,14 +4,16 @@
 same engine (``walk.walk_kernel``), query and transmittance sink, with two counters added:
 
 * a tally [4, D] per ray (``Sink.tally``): visits by tree depth, rows internal node entered,
-  internal node missed, leaf whose AABB the ray enters, leaf whose AABB it misses. The any-hit
-  walk never tests a leaf's box (``anyhit``'s docstring): the rule here tests it, for the count
-  only, and the walk still tests every leaf's cylinder.
+  internal node missed, leaf whose AABB the ray enters, leaf whose AABB it misses. The walk
+  here tests every reached leaf's cylinder too (``shadow_query(leaf_box=False)``), so that it
+  also counts the boxes entered without a cylinder hit.
 * per ray, from the leaf test: leaves reached, leaves whose box is entered but whose cylinder
   is not hit (the own segment, skipped, counts as not hit), and cylinder hits.
 
-The walk, its ``tests`` counters and its transmittance are those of ``shadow_kernel_of``
-(tests/test_shadow_visits.py). ``node_depths`` and ``volume_ratios`` give, on the host, each
+The walk, its ``tests`` counters and its transmittance are those of
+``shadow_kernel_of(leaf_box=False)``; the renderer's walk, which tests a leaf's cylinder only
+inside its box, makes the same node visits with the same transmittance, and as many cylinder
+tests as leaf boxes entered (tests/test_shadow_visits.py). ``node_depths`` and ``volume_ratios`` give, on the host, each
 node's depth and its AABB volume over the cylinder volume of the segments below it.
 """
 
@@ -55,7 +57,7 @@ def volume_ratios(tree, p0, p1, radius) -> np.ndarray:
 
 def shadow_visit_kernel(tree, prims, ray_of, depth, max_depth, *, threshold=0.05,
                         nodes_per_step=NODES_PER_STEP):
-    """``anyhit.shadow_kernel_of`` with the counters of the module docstring. ``depth`` [N]
+    """``anyhit.shadow_kernel_of(leaf_box=False)`` with the counters of the module docstring. ``depth`` [N]
     int32 node depths (``node_depths``), ``max_depth`` (static) > their maximum. emit: ``trans``,
     ``tests`` [2], ``tally`` [4 * max_depth] (rows of ``ROWS``, each by depth), ``leaves``,
     ``leaf_box_no_hit``, ``hits``."""
@@ -84,7 +86,7 @@ def shadow_visit_kernel(tree, prims, ray_of, depth, max_depth, *, threshold=0.05
                 "hits": jnp.int32(0)}
 
     def start(s):
-        def rule(probe, i):  # a leaf's box too, which the any-hit walk skips (counted only)
+        def rule(probe, i):  # a leaf's box too, counted only: every leaf's cylinder is tested
             entered, _ = probe.box(i, probe.tmax)
             row = 2 * (tree.prim[i] >= 0).astype(jnp.int32) + (~entered).astype(jnp.int32)
             one = jnp.zeros((4 * max_depth,), jnp.int32).at[row * max_depth + depth[i]].set(1)
