@@ -26,7 +26,7 @@ from hairjax.geometry.aabb import safe_inv3
 from hairjax.traverse import sinks
 from hairjax.traverse.anyhit import NODES_PER_STEP, shadow_query
 from hairjax.traverse.prims import node_aabb_hit
-from hairjax.traverse.walk import Probe, Query, Sink, walk_kernel
+from hairjax.traverse.walk import Probe, Sink, walk_kernel
 
 ROWS = ("internal entered", "internal missed", "leaf box entered", "leaf box missed")
 
@@ -62,7 +62,7 @@ def shadow_visit_kernel(tree, prims, ray_of, depth, max_depth, *, threshold=0.05
     ``tests`` [2], ``tally`` [4 * max_depth] (rows of ``ROWS``, each by depth), ``leaves``,
     ``leaf_box_no_hit``, ``hits``."""
     depth = jnp.asarray(depth, jnp.int32)
-    base = shadow_query(tree, prims, ray_of)
+    base = shadow_query(tree, prims, ray_of, leaf_box=False)
     inner = sinks.transmittance(tau=prims.tau, threshold=threshold)
     leaf_node = jnp.zeros((prims.radius.shape[0],), jnp.int32).at[
         jnp.where(tree.prim >= 0, tree.prim, prims.radius.shape[0])].set(
@@ -105,4 +105,4 @@ def shadow_visit_kernel(tree, prims, ray_of, depth, max_depth, *, threshold=0.05
         return {k: s[k] for k in ("trans", "leaves", "leaf_box_no_hit", "hits")}
 
     sink = Sink(init, start, put, emit, tally=lambda: jnp.zeros((4 * max_depth,), jnp.int32))
-    return walk_kernel(tree, Query(base.start, bind, leaf_box=False), sink, nodes_per_step)
+    return walk_kernel(tree, base._replace(bind=bind), sink, nodes_per_step)
