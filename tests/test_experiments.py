@@ -340,3 +340,45 @@ def test_renders_of_a_method_share_the_tile_of_its_highest_rate_where_little_is_
     one = shared.config("straight", "aabb", "cone", 1)
     assert render_key(one.with_render(tile_samples=0), 0) == render_key(one, 0)
     assert render_key(one.with_render(rate=2), 0) != render_key(one, 0)
+
+
+def test_table4_shadow_option_compares_the_same_render_with_other_shadows():
+    """``shadow_option``: per method, the option's shares and transmittance speedup over the
+    first option's render of the same method and rate, and its error against that render."""
+    from types import SimpleNamespace
+
+    from hairjax.experiments import markdown
+
+    def frame(trans, value):
+        return SimpleNamespace(timings={"shading": 1.0, "transmittance": trans, "trace": 2.0},
+                               seconds=3.0 + trans, image=np.full((4, 4, 3), value))
+
+    asked = []
+
+    class Fake:
+        spec = SimpleNamespace(reference_rate=16, timing_repeats=2)
+        windows = None
+
+        def frames(self, scene, bvh, method, rate, count, coverage=None, shadows=None):
+            asked.append((method, rate, count, shadows))
+            if shadows is None:
+                return [frame(8.0, 0.5) for _ in range(count)]
+            return [frame(2.0, 0.48) for _ in range(count)]
+
+    got = tables.shadow_option(Fake(), "s", "aabb", 3, "avsm")
+    assert asked == [("ray", 16, 1, None), ("ray", 16, 1, "avsm"), ("cone", 3, 2, None),
+                     ("cone", 3, 2, "avsm")]
+    for method, rate in (("ray", 16), ("cone", 3)):
+        m = got[method]
+        assert m["rate"] == rate
+        assert m["transmittance_speedup"] == pytest.approx(4.0)
+        assert m["percent"] == pytest.approx({"shading": 20.0, "transmittance": 40.0,
+                                              "trace": 40.0})
+        assert m["rms_vs_base"] == pytest.approx(2.0)
+    row = {"scene": "s", "shadow_options": {"avsm": got}}
+    text = markdown.shadow_options({"rows": [row]}, ["rays", "avsm"])
+    lines = [ln for ln in text.splitlines() if ln.startswith("| s |")]
+    assert lines[0].startswith("| s | ray 16x16 | rays | 9.09% | 72.73% | 18.18% | 8 s | 1 |")
+    assert lines[1].startswith("| s | ray 16x16 | avsm | 20.00% | 40.00% | 40.00% | 2 s | 4.00x "
+                               "| 2.00% |")
+    assert len(lines) == 4

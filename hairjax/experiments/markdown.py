@@ -200,9 +200,46 @@ def phases(res: dict) -> str:
             pe = paper.EQUIVALENT_RATE[name]
             body.append([name, "paper"] + [_pct(x) for x in paper.PHASES_RAY[name]]
                         + [f"{pe}x{pe}"] + [_pct(x) for x in paper.PHASES_CONE[name]])
-    return _table(head, body) + ("\n\nRay at the reference rate (all its frames); cone at the "
+    text = _table(head, body) + ("\n\nRay at the reference rate (all its frames); cone at the "
                                  "lowest equivalent rate of the ones listed, or the highest "
                                  "when none is.")
+    shadows = res.get("shadows") or ["rays"]
+    if len(shadows) > 1:
+        text += "\n\n" + shadow_options(res, shadows)
+    return text
+
+
+def shadow_options(res: dict, shadows: list[str]) -> str:
+    """Table 4's shares with each light transmittance option beside the first's."""
+    first = shadows[0]
+    head = ["Scene", "method", "shadows"] + [PHASE_NAMES[p] for p in PHASES] + [
+        "Light transmittance time", "Transmittance speedup", f"RMS vs {first}",
+        f"FLIP vs {first}"]
+    body = []
+    for row in res["rows"]:
+        for method in ("ray", "cone"):
+            opts = row.get("shadow_options", {})
+            if not opts:
+                continue
+            m0 = next(iter(opts.values()))[method]
+            label = f"{method} {m0['rate']}x{m0['rate']}"
+            base = m0["base_phase_seconds"]
+            total = sum(base.values()) or 1.0
+            body.append([row["scene"], label, first] + [_pct(100 * base[p] / total)
+                                                        for p in PHASES]
+                        + [f"{base['transmittance']:.3g} s", "1", "—", "—"])
+            for opt, per in opts.items():
+                m = per[method]
+                body.append([row["scene"], label, opt] + [_pct(m["percent"][p]) for p in PHASES]
+                            + [f"{m['phase_seconds']['transmittance']:.3g} s",
+                               f"{m['transmittance_speedup']:.2f}x",
+                               f"{m['rms_vs_base']:.2f}%", f"{m['flip_vs_base']:.4f}"])
+    return ("Light transmittance options (beyond the paper): the same renders with "
+            f"`render.shadows` = {', '.join(repr(x) for x in shadows[1:])} in place of "
+            f"{first!r}, phase shares of the render time (medians: reference frame 0; the cone's "
+            "timing runs), the transmittance time and its speedup over the first option's, and "
+            "the image's error against the first option's image of the same render (the "
+            "transmittance's error alone).\n\n" + _table(head, body))
 
 
 def _mib(n) -> str:

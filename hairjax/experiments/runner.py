@@ -226,7 +226,7 @@ class Runner:
         return cap if s.share_tiles or own >= (1.0 - PAD_LIMIT) * cap else 0
 
     def config(self, scene: str, bvh: str, method: str, rate: int, coverage=None, seed=0,
-               tile_samples=None, obb_storage=None):
+               tile_samples=None, obb_storage=None, shadows=None):
         raw, _ = self._base(scene)
         if tile_samples is None:
             tile_samples = self.tile_samples(scene, method, rate)
@@ -236,6 +236,7 @@ class Runner:
             render["coverage"] = coverage
         if obb_storage is not None:
             render["obb_storage"] = obb_storage
+        render["shadows"] = shadows or self.spec.shadows[0]
         return config_from_dict({**raw, "render": render}, self.spec.overrides,
                                 f"experiment scene {scene}")
 
@@ -252,12 +253,13 @@ class Runner:
             self.counts["prepared"] += 1
         return self._prepared[key]
 
-    def render(self, scene, bvh, method, rate, coverage=None, frame=0) -> Render:
+    def render(self, scene, bvh, method, rate, coverage=None, frame=0, shadows=None) -> Render:
         """Repeat ``frame`` of a render: rays use seed ``spec.seed + frame``; cones are not
-        jittered, so their repeats differ only in time."""
+        jittered, so their repeats differ only in time. ``shadows``: the light transmittance
+        (default the spec's first)."""
         seed = self.spec.seed + frame if method == "ray" else self.spec.seed
         coverage = coverage or (self.spec.coverage[0] if method == "cone" else None)
-        cfg = self.config(scene, bvh, method, rate, coverage, seed)
+        cfg = self.config(scene, bvh, method, rate, coverage, seed, shadows=shadows)
         wins = self.windows
         key = render_key(cfg, frame, None if wins is None else {
             **wins.describe(), "origins": wins.origins.tolist()})
@@ -265,6 +267,7 @@ class Runner:
             return self._renders[key]
         hit = self.cache.get(key)
         what = f"{scene} {bvh} {method} {rate}x{rate}" + (f" {coverage}" if coverage else "") + (
+            f" shadows={cfg.render.shadows}" if cfg.render.shadows != "rays" else "") + (
             f" #{frame}" if frame else "")
         if hit is not None:
             meta = hit["meta"]
@@ -303,8 +306,9 @@ class Runner:
                       image=np.asarray(arrays["image"]), alpha=np.asarray(arrays["alpha"]),
                       tests=np.asarray(arrays["tests"]))
 
-    def frames(self, scene, bvh, method, rate, count, coverage=None) -> list[Render]:
-        return [self.render(scene, bvh, method, rate, coverage, i) for i in range(count)]
+    def frames(self, scene, bvh, method, rate, count, coverage=None, shadows=None
+               ) -> list[Render]:
+        return [self.render(scene, bvh, method, rate, coverage, i, shadows) for i in range(count)]
 
     def references(self, scene: str, bvh: str) -> list[Render]:
         return self.frames(scene, bvh, "ray", self.spec.reference_rate, self.spec.repeats)

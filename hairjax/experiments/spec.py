@@ -135,6 +135,11 @@ class Spec:
                                                       "\"rays5\" / \"analytic\""),
                                    "cone coverage modes: the first makes the table, the others "
                                    "add error-vs-time points")
+    shadows: tuple[str, ...] = _f(("rays",), _list_of(_member(("rays", "avsm", "volume")),
+                                                    "\"rays\" / \"avsm\" / \"volume\""),
+                                  "light transmittance: table4 shows each option's phase shares "
+                                  "side by side (the first is the paper's shadow rays); the other "
+                                  "tables use the first")
     reference_rate: int = _f(16, integer(1, 32), "stochastic reference rate N (NxN; paper 16)")
     repeats: int = _f(10, integer(1, 1000), "reference frames (seeds seed..seed+repeats-1): time "
                       "averaged, variation = standard deviation, seed-to-seed RMS")

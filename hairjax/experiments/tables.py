@@ -173,9 +173,31 @@ def phases(run: Runner) -> dict:
                      "cone_rms": cone["rms"], "rule": equivalence_rule(s),
                      "ray_percent": _shares(ref["phase_seconds"]),
                      "cone_percent": _shares(cone["phase_seconds"]),
-                     "ray_seconds": ref["phase_seconds"], "cone_seconds": cone["phase_seconds"]})
+                     "ray_seconds": ref["phase_seconds"], "cone_seconds": cone["phase_seconds"],
+                     "shadow_options": {opt: shadow_option(run, scene, bvh, rate, opt)
+                                        for opt in s.shadows[1:]}})
         run.release(scene)
-    return {"rows": rows}
+    return {"rows": rows, "shadows": list(s.shadows)}
+
+
+def shadow_option(run: Runner, scene: str, bvh: str, rate: int, shadows: str) -> dict:
+    """Table 4 with another light transmittance: phase shares and seconds of reference frame 0
+    and of the cone at ``rate``, each rendered as with ``spec.shadows[0]`` but for the shadows,
+    so that its error against that render is the transmittance's alone."""
+    s = run.spec
+    out = {}
+    for method, r, count in (("ray", s.reference_rate, 1), ("cone", rate, s.timing_repeats)):
+        base = run.frames(scene, bvh, method, r, count)
+        alt = run.frames(scene, bvh, method, r, count, shadows=shadows)
+        sec = {p: statistics.median(x.timings[p] for x in alt) for p in PHASES}
+        base_sec = {p: statistics.median(x.timings[p] for x in base) for p in PHASES}
+        err = error_metrics(base[0].image, alt[0].image, run.windows)
+        out[method] = {"rate": r, "percent": _shares(sec), **_times(alt),
+                       "phase_seconds": sec, "base_phase_seconds": base_sec,
+                       "transmittance_speedup": base_sec["transmittance"] / max(
+                           sec["transmittance"], 1e-12),
+                       "rms_vs_base": err["rms"], "flip_vs_base": err["flip"]}
+    return out
 
 
 def _shares(sec: dict) -> dict:
