@@ -9,7 +9,11 @@
     profile_passes  exclusive XLA op times of each render pass, from profiler events
     render          render time per pass and BVH variant on straight.hair
     scenes          procedural groom generation time per scene
+    shadow_maps     shadow rays vs uniform and adaptive shadow maps: RMS, transmittance time
+    shadow_visits   where a shadow ray's node visits go, by tree depth and leaf box
+    shadow_walk     the shadow-ray walk with and without its leaf AABB gate, per scene
     shadows         deep-opacity shadows vs shadow rays: time and RMS
+    windows         a window sample's error estimate against the whole frame's
 
 Each ``main(argv)`` returns an exit status (2 and a one-line message for bad input). Importing
 a module has no side effects: XLA's host device count is asked for in ``main`` (``host_devices``).
