@@ -29,14 +29,15 @@ PAPER_TABLES = {
 
 
 def git_commit() -> str:
-    """The renderer's git commit (short), "+dirty" when tracked files differ from it, or
-    "unknown" outside a git checkout."""
+    """The renderer's git commit (short), "+dirty" when tracked files of the package differ
+    from it (results and figures a run writes do not count), or "unknown" outside a git
+    checkout."""
     root = Path(__file__).resolve().parents[2]
     try:
         run = lambda *a: subprocess.run(["git", "-C", str(root), *a], capture_output=True,
                                         text=True, timeout=10, check=True).stdout.strip()
         head = run("rev-parse", "--short=12", "HEAD")
-        dirty = run("status", "--porcelain", "--untracked-files=no")
+        dirty = run("status", "--porcelain", "--untracked-files=no", "--", "hairjax")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return head + ("+dirty" if dirty else "")
