@@ -8,18 +8,24 @@ One prepared scene, one process: the shadow-ray render of the config (the refere
 curve nodes). Per row: RMS (percent of [0, 1], clip(image, 0, 1), all pixels and channels)
 against the shadow-ray image, the median of --repeat transmittance-pass seconds (the map's
 build included, compile excluded), its ratio to the shadow rays', the build alone, the lookup
-(transmittance - build) and the texel walks' node visits per texel.
+(transmittance - build) and the texel walks' node visits per texel. The renders use one XLA
+host device per core, as the CLI's do. ``--ref-cache`` takes a ray-method shadow-ray render
+that ``bench.cone`` or ``bench.windows`` stored for the same config (the 16x16 reference of
+straight.hair costs minutes a render).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from hairjax.bench import host_devices
+from hairjax.bench.cone import reference_cache
 from hairjax.config import load_config
 from hairjax.experiments.runner import rms_percent
 from hairjax.render import avsm
@@ -43,6 +49,10 @@ def main(argv=None) -> int:
     ap.add_argument("--grid", type=int, default=128, help='shadows = "volume" grid (0: none)')
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--ref-cache", default=None, metavar="DIR",
+                    help="a ray-method shadow-ray render stored here by bench.cone or "
+                    "bench.windows for the same config is used instead of rendering it (its "
+                    "single timed render stands for the median)")
     args = ap.parse_args(argv)
     sets = list(args.set)
     if args.size:
@@ -52,14 +62,22 @@ def main(argv=None) -> int:
     if args.method:
         sets.append(f'render.method="{args.method}"')
     cfg = load_config(Path(args.config), sets)
+    host_devices()
     scene = prepare(cfg)
     r = cfg.render
     print(f"# {args.config} {cfg.image.width}x{cfg.image.height} {r.method} {r.rate}x{r.rate}, "
           f"{scene.bvh['leaves']} segments, {len(cfg.lights)} lights, median of {args.repeat}")
-    ref, t_rays, _ = _run(cfg, scene, args.repeat)
-    rays = ref.counters["shadow_rays"]
-    print(f"# shadow rays: {rays}, {ref.counters['shadow_node_tests'] / max(rays, 1):.1f} "
-          f"node visits per ray")
+    cached = reference_cache(args.ref_cache, cfg) if r.method == "ray" else None
+    if cached is not None and cached[0].exists():
+        ref_image = np.load(cached[0])
+        t_rays = json.loads(cached[1].read_text())["transmittance"]
+        print(f"# shadow rays: the render stored in {cached[0]}")
+    else:
+        ref, t_rays, _ = _run(cfg, scene, args.repeat)
+        ref_image = ref.image
+        rays = ref.counters["shadow_rays"]
+        print(f"# shadow rays: {rays}, {ref.counters['shadow_node_tests'] / max(rays, 1):.1f} "
+              f"node visits per ray")
     print("| shadows | RMS vs rays % | transmittance s | x rays | build s | lookup s | "
           "visits/texel | map MiB |")
     print("|---|---|---|---|---|---|---|---|")
@@ -79,7 +97,7 @@ def main(argv=None) -> int:
             maps, _ = avsm.prepare_maps(scene.tree, scene.prims, scene.lights,
                                         c.render.avsm_resolution, c.render.avsm_nodes)
             vis = f"{int(maps.visits[0]) / (maps.depth.shape[0] * maps.resolution ** 2):.0f}"
-        print(f"| {label} | {rms_percent(out.image, ref.image):.2f} | {t:.3f} | "
+        print(f"| {label} | {rms_percent(out.image, ref_image):.2f} | {t:.3f} | "
               f"{t / t_rays:.2f} | {build:.3f} | {t - build:.3f} | {vis} | "
               f"{out.shadow_volume['bytes'] / 2**20:.1f} |", flush=True)
     return 0
