@@ -161,8 +161,10 @@ def test_renders_only_what_each_table_needs(ci):
     # table5: the hybrid ray frames and the hybrid cone; the BVHs (the hybrid in both OBB
     # layouts) built for their sizes
     assert counts["table5"] == {"rendered": 3, "cached": 3, "prepared": 3}
-    # and --figures: Figure 1's whole 512x512 frame of the scene at its cone rate
-    assert ci["calls"] == {"prepare": 5, "render": 10}
+    # and --figures: Figure 1's whole frame of the scene at its cone rate, and the detail
+    # sheet's centred crop of the frame (a window sample is no contiguous image) at both cone
+    # rates and the reference, each a scene of its own prepared
+    assert ci["calls"] == {"prepare": 6, "render": 13}
 
 
 def test_rerun_takes_every_render_from_the_cache(ci, monkeypatch, tmp_path, capsys):

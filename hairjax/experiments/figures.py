@@ -12,7 +12,9 @@ renders point to) and draws what they support, each as PNG and PDF:
   AABB vs hybrid, rays vs cones, in the paper's colour bins (table6, or table5);
 - ``detail_SCENE``: the cone images at each rate, the reference, |cone - reference| x 5
   (linear, clipped) and the FLIP error map, a ``DETAIL_CROP``-pixel crop with its pixels
-  repeated (no smoothing), as Figures 2-5 (table2/3);
+  repeated (no smoothing), as Figures 2-5 (table2/3); on a window sample, a centred
+  ``detail_size`` crop of the full frame rendered when the figures are drawn (the render
+  cache serves a re-run), since the windows are no contiguous part of it;
 - ``fig1_scenes``: a whole ``figure1_size``-square frame of each scene by the cone at its
   equivalent rate (rendered when the figures are drawn; the render cache serves a re-run).
 
@@ -326,20 +328,25 @@ def fig_details(results, figures_dir, written) -> None:
     w = (res["scaled"].get("windows") or {})
     wins = None if not w else sample_windows(*w["frame"], w["count"], w["size"], w["margin"],
                                              res["spec"]["seed"])
+    crops = _detail_crops(res, rows, cov) if wins is not None else {}
     for scene, row in rows.items():
-        ref_rec = _renders(results).get(row["reference"]["keys"][0])
-        ref = _read(ref_rec) if ref_rec else None
-        if ref is None:
-            continue
-        cones = sorted((r, c) for (r, cv), c in row["cones"].items() if cv == cov)
-        imgs = []
-        for r, c in cones:
-            rec = _renders(results).get(c["keys"][0])
-            px = _read(rec) if rec else None
-            if px is not None:
-                imgs.append((r, px["image"]))
+        if scene in crops:
+            ref, imgs = crops[scene]
+        else:
+            ref_rec = _renders(results).get(row["reference"]["keys"][0])
+            ref = _read(ref_rec) if ref_rec else None
+            if ref is None:
+                continue
+            cones = sorted((r, c) for (r, cv), c in row["cones"].items() if cv == cov)
+            imgs = []
+            for r, c in cones:
+                rec = _renders(results).get(c["keys"][0])
+                px = _read(rec) if rec else None
+                if px is not None:
+                    imgs.append((r, px["image"]))
         if not imgs:
             continue
+        fwins = None if scene in crops else wins
         n = len(imgs) + 1
         fig, axes = plt.subplots(3, n, figsize=(2.2 * n, 6.9), squeeze=False)
         for i, (r, im) in enumerate(imgs):
@@ -348,7 +355,7 @@ def fig_details(results, figures_dir, written) -> None:
             diff = np.clip(5 * np.abs(np.clip(im, 0, 1) - np.clip(ref["image"], 0, 1)), 0, 1)
             axes[1, i].imshow(_detail(diff), interpolation="nearest")
             axes[1, i].set_title(f"difference {r}x{r} (x5)", fontsize=8)
-            fm = flip_map(ref["image"], im, wins)
+            fm = flip_map(ref["image"], im, fwins)
             axes[2, i].imshow(_detail(fm), cmap="magma", vmin=0, vmax=1,
                               interpolation="nearest")
             axes[2, i].set_title(f"FLIP {r}x{r} (mean {fm.mean():.3f})", fontsize=8)
@@ -357,10 +364,40 @@ def fig_details(results, figures_dir, written) -> None:
         axes[0, -1].set_title(f"reference {rr}x{rr} (frame 0)", fontsize=8)
         for ax in axes.flat:
             ax.axis("off")
-        where = "the first windows of the window sample" if wins else "the image's corner"
+        if scene in crops:
+            size, (fw, fh) = res["spec"].get("detail_size", DETAIL_CROP), w["frame"]
+            where = f"a centred {size}x{size} crop of the {fw}x{fh} frame, pixels repeated"
+        else:
+            where = f"{DETAIL_CROP}-pixel crop of the image's corner, pixels repeated"
         fig.suptitle(f"{_label(scene)}: cone tracing against the stochastic reference "
-                     f"({DETAIL_CROP}-pixel crop of {where}, pixels repeated)", fontsize=9)
+                     f"({where})", fontsize=9)
         _save(fig, figures_dir, f"detail_{scene}", written)
+
+
+def _detail_crops(res, rows, cov) -> dict:
+    """On a window sample: scene -> (reference frame 0 {"image"}, [(rate, cone image)]) of a
+    centred ``detail_size`` crop of the full frame, rendered in the table's tile shape (no new
+    compile; the results' cache serves a re-run)."""
+    from hairjax.experiments.cache import RenderCache
+    from hairjax.experiments.runner import Runner
+    from hairjax.experiments.spec import spec_from_dict
+
+    table = Runner(spec_from_dict(res["spec"], source=res["config"]), RenderCache(res["cache_dir"]))
+    size = res["spec"].get("detail_size", DETAIL_CROP)
+    d = {**res["spec"], "windows": 0, "width": size, "height": size,
+         "frame": res["spec"]["height"]}
+    spec = spec_from_dict(d, source=f"{res['config']} (detail crops)")
+    run = Runner(spec, RenderCache(res["cache_dir"]), tile_pixels=table.rendered_pixels)
+    out = {}
+    for scene in spec.scenes:
+        if scene not in rows:
+            continue
+        ref = run.render(scene, spec.bvh[0], "ray", spec.reference_rate)
+        rates = sorted(r for (r, cv) in rows[scene]["cones"] if cv == cov)
+        out[scene] = ({"image": ref.image},
+                      [(r, run.render(scene, spec.bvh[0], "cone", r, cov).image) for r in rates])
+        run.release(scene)
+    return out
 
 
 def fig1_scenes(results, figures_dir, written) -> None:
