@@ -157,17 +157,17 @@ def markdown(result) -> str:
     lines = [
         "# The shadow-ray walk with and without the leaf AABB gate",
         "",
-        f"`{result['command']}` at {result['commit']}, {result['date']}, "
+        (f"`{result['command']}` at {result['commit']}, {result['date']}, "
         f"{result['devices']} host device(s). Per job: the transmittance pass on the render's "
         "own fragments with each walk, medians (min-max) of "
         f"{result['repeat']} alternating runs, compilation excluded. Visits: node box tests "
         "per shadow ray; steps: the lane pool's (each advances every lane by up to 4 node "
         "visits, a leaf's cylinder test ending one). Written by "
-        "`python -m hairjax.bench.shadow_walk` (its docstring says how).",
+        "`python -m hairjax.bench.shadow_walk` (its docstring says how)."),
         "",
-        "| job | segments | shadow rays | visits / ray | cylinder tests / ray (before -> "
+        ("| job | segments | shadow rays | visits / ray | cylinder tests / ray (before -> "
         "after) | pool steps (before -> after) | pass seconds before | pass seconds after | "
-        "speedup | max transmittance difference |",
+        "speedup | max transmittance difference |"),
         "|---|---:|---:|---:|---|---|---:|---:|---:|---:|",
     ]
     for row in result["rows"]:

@@ -92,15 +92,15 @@ def markdown(result) -> str:
     lines = [
         "# Window estimates against the whole frame",
         "",
-        f"`{r['command']}` at {r['commit']}, {r['date']}: {r['scene']}, {r['size']}x{r['size']}; "
+        (f"`{r['command']}` at {r['commit']}, {r['date']}: {r['scene']}, {r['size']}x{r['size']}; "
         f"each image against reference seed 0 (stochastic {r['ref_rate']}x{r['ref_rate']}). "
         f"Estimates over {r['seeds']} window-sample seeds; bias and spread (one estimate's "
         "standard deviation) relative to the whole-frame value. Layout: windows x interior "
         "size, margin (the `cpu` preset uses 24x4m2 in its 1024x1024 frame). Written by "
-        "`python -m hairjax.bench.windows` (its docstring says how).",
+        "`python -m hairjax.bench.windows` (its docstring says how)."),
         "",
-        "| image | layout | frame counted | metric | whole frame | estimate (mean) | bias | "
-        "spread | range |",
+        ("| image | layout | frame counted | metric | whole frame | estimate (mean) | bias | "
+        "spread | range |"),
         "|---|---|---:|---|---:|---:|---:|---:|---|",
     ]
     fmt = {"rms": lambda x: f"{x:.3f}%", "flip": lambda x: f"{x:.4f}",
