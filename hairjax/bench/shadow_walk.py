@@ -123,8 +123,9 @@ def run_job(name, cfg, repeat, log):
     for gate, fn in passes.items():  # compile (and check) once, outside the timings
         res = [jax.block_until_ready(fn(*args, t)) for t in tiles]
         out[gate] = {"trans": [np.asarray(a) for a, _ in res],
-                     "counts": np.sum([np.asarray(c, np.int64).reshape(nd_rows(c), 4)
-                                       for _, c in res], axis=(0, 1)), "seconds": []}
+                     # [4] per device, concatenated by shard_map: summed over tiles and devices
+                     "counts": np.sum([np.asarray(c, np.int64).reshape(-1, 4) for _, c in res],
+                                      axis=(0, 1)), "seconds": []}
     for _ in range(repeat):
         for gate, fn in passes.items():  # alternating, so that the machine's drift hits both
             t0 = time.perf_counter()
@@ -146,11 +147,6 @@ def run_job(name, cfg, repeat, log):
     log(f"# {name}: {row['ungated']['seconds']:.2f} s -> {row['gated']['seconds']:.2f} s "
         f"({row['speedup']:.2f}x), max |dT| {diff:g}")
     return row
-
-
-def nd_rows(counts):
-    """Rows of a counts output: one [4] per device (shard_map concatenates them)."""
-    return max(np.asarray(counts).size // 4, 1)
 
 
 def markdown(result) -> str:

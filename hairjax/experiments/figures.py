@@ -374,20 +374,26 @@ def fig_details(results, figures_dir, written) -> None:
         _save(fig, figures_dir, f"detail_{scene}", written)
 
 
-def _detail_crops(res, rows, cov) -> dict:
-    """On a window sample: scene -> (reference frame 0 {"image"}, [(rate, cone image)]) of a
-    centred ``detail_size`` crop of the full frame, rendered in the table's tile shape (no new
-    compile; the results' cache serves a re-run)."""
+def _square_runner(res, size: int, frame: int, what: str):
+    """A Runner of the results' spec for a ``size``-square image with every pixel rendered: the
+    whole frame (``frame`` 0) or its centred window of a ``frame``-high frame. It renders in the
+    table's tile shape, so its renders compile nothing new, and shares the results' cache."""
     from hairjax.experiments.cache import RenderCache
     from hairjax.experiments.runner import Runner
     from hairjax.experiments.spec import spec_from_dict
 
     table = Runner(spec_from_dict(res["spec"], source=res["config"]), RenderCache(res["cache_dir"]))
-    size = res["spec"].get("detail_size", DETAIL_CROP)
-    d = {**res["spec"], "windows": 0, "width": size, "height": size,
-         "frame": res["spec"]["height"]}
-    spec = spec_from_dict(d, source=f"{res['config']} (detail crops)")
-    run = Runner(spec, RenderCache(res["cache_dir"]), tile_pixels=table.rendered_pixels)
+    d = {**res["spec"], "windows": 0, "width": size, "height": size, "frame": frame}
+    spec = spec_from_dict(d, source=f"{res['config']} ({what})")
+    return Runner(spec, RenderCache(res["cache_dir"]), tile_pixels=table.rendered_pixels)
+
+
+def _detail_crops(res, rows, cov) -> dict:
+    """On a window sample: scene -> (reference frame 0 {"image"}, [(rate, cone image)]) of a
+    centred ``detail_size`` crop of the full frame (the results' cache serves a re-run)."""
+    run = _square_runner(res, res["spec"].get("detail_size", DETAIL_CROP), res["spec"]["height"],
+                         "detail crops")
+    spec = run.spec
     out = {}
     for scene in spec.scenes:
         if scene not in rows:
@@ -408,17 +414,11 @@ def fig1_scenes(results, figures_dir, written) -> None:
     if res is None:
         return
     size = res["spec"].get("figure1_size", FIG1_SIZE)
-    from hairjax.experiments.cache import RenderCache
-    from hairjax.experiments.runner import Runner
-    from hairjax.experiments.spec import spec_from_dict
     from hairjax.render.output import srgb_encode
 
     rows = _sweep_rows(results)
-    table = Runner(spec_from_dict(res["spec"], source=res["config"]), RenderCache(res["cache_dir"]))
-    d = {**res["spec"], "windows": 0, "width": size, "height": size, "frame": 0}
-    spec = spec_from_dict(d, source=f"{res['config']} (Figure 1)")
-    # the table's tile shape: the frame renders in several tiles with no new compile
-    run = Runner(spec, RenderCache(res["cache_dir"]), tile_pixels=table.rendered_pixels)
+    run = _square_runner(res, size, 0, "Figure 1")
+    spec = run.spec
     panels = []
     for scene in spec.scenes:
         eq = rows.get(scene, {}).get("equivalent_rate")
