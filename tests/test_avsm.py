@@ -13,28 +13,26 @@ from tiny import cfg
 from hairjax import oracle
 from hairjax.config import LightConfig
 from hairjax.errors import ConfigError
-from hairjax.render import avsm, driver
+from hairjax.hair import Segments
+from hairjax.render import avsm, avsm_build, driver
 from hairjax.render.passes import Lights
-from hairjax.render.prepare import build_tree
 from hairjax.traverse.prims import Prims
-from tests.test_volume_shadows import LOOKUP_ROWS, pad_rows, random_slab, strands
+from tests.test_volume_shadows import LOOKUP_ROWS, TILTED, pad_rows, random_slab, strands
 
 
 def maps_of(seg, travel, r, nodes):
     prims = Prims.from_segments(seg)
-    # a plain LBVH (no TRBVH rounds): the maps need no optimised tree, and each scene size
-    # would compile its own restructuring; the end-to-end render builds the renderer's tree
-    tree, _ = build_tree(seg, "aabb", 0, 15.0)
     lights = Lights.from_config([LightConfig(direction=t) for t in travel])
-    maps, _ = avsm.prepare_maps(tree, prims, lights, r, nodes)
+    maps, _ = avsm_build.prepare_maps(prims, lights, r, nodes)
     return prims, maps
 
 
-def lookup(prims, maps, pts, prim):
-    """[P, NL] map transmittance at points [P, 3] lying on segments ``prim`` [P] (padded to
-    LOOKUP_ROWS invalid points: one compiled lookup per map and scene shape)."""
+def lookup(prims, maps, pts, prim, ok=None):
+    """[P, NL] map transmittance at points [P, 3] lying on segments ``prim`` [P], those where
+    ``ok`` (default: all) selected (padded to LOOKUP_ROWS unselected points: one compiled lookup
+    per map and scene shape)."""
     p = len(pts)
-    pts, prim, ok = pad_rows(pts, prim, np.ones(p, bool), LOOKUP_ROWS)
+    pts, prim, ok = pad_rows(pts, prim, np.ones(p, bool) if ok is None else ok, LOOKUP_ROWS)
     tr, counts = jax.jit(avsm.avsm_transmittance_pass)(
         maps, prims, jnp.asarray(pts, jnp.float32)[:, None, None, :],
         jnp.asarray(prim, jnp.int32)[:, None], jnp.asarray(ok)[:, None, None])
@@ -121,7 +119,7 @@ def test_lookup_filter_on_a_synthetic_map():
         cell=jnp.asarray([[1.0, 1.0, 3.0]], jnp.float32),
         depth=jnp.asarray(np.broadcast_to([1.0, 2.0], (1, r, r, 2)), jnp.float32),
         trans=jnp.asarray(np.stack([lin, lin / 2], -1)[None], jnp.float32),
-        visits=jnp.zeros((2,), jnp.int32))
+        counts=jnp.zeros((2,), jnp.int32))
     far = strands([50.0], [50.0], 0.01, 0.5, segs=1)  # the points' "own" hair: in no texel
     prims = Prims.from_segments(far)
     rng = np.random.default_rng(0)
@@ -153,6 +151,83 @@ def test_single_hair_own_segment_and_shadow_integral():
     tr = lookup(prims, maps, below, np.full(ys.size, 2))[:, 0]
     exact = 2 * 0.02 * (1 - 0.3)
     assert abs(np.sum(1 - tr) * (ys[1] - ys[0]) - exact) < 0.05 * exact
+
+
+def random_segments(n, seed):
+    """n segments in [-1, 1]^3 of random directions and lengths 0.05-1.2, radii 0.005-0.06,
+    tau 0.2-0.9, with one segment along the light (-z) and one across a texel diagonal."""
+    rng = np.random.default_rng(seed)
+    p0 = rng.uniform(-0.8, 0.8, (n, 3))
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d[0] = (0.0, 0.0, 1.0)
+    d[1] = (0.70710678, 0.70710678, 0.0)
+    p1 = p0 + d * rng.uniform(0.05, 1.2, (n, 1))
+    f32 = np.float32
+    return Segments(p0=p0.astype(f32), p1=p1.astype(f32), radius=rng.uniform(0.005, 0.06, n)
+                    .astype(f32), transparency=rng.uniform(0.2, 0.9, n).astype(f32), colors=None,
+                    default_transparency=0.0, default_color=(1.0, 1.0, 1.0),
+                    strand=np.arange(n, dtype=np.int32))
+
+
+@pytest.mark.parametrize("travel", [(0.0, 0.0, -1.0), (0.5, -0.3, -1.0)])
+def test_splat_keeps_every_fragment_of_the_whole_grid(travel):
+    """The splat against ``segment_fragment`` on every (segment, texel) pair of a 16 x 16 grid:
+    with more nodes than any texel's fragments, each texel's curve is exactly its brute-force
+    fragments, front to back, with the running product of their transmittances (no fragment
+    missed or doubled; 23 depth bits at 16 texels: no merges)."""
+    seg = random_segments(40, 7)
+    prims, maps = maps_of(seg, [travel], 16, 64)
+    axes, origin, cell = maps.axes[0], maps.origin[0], maps.cell[0]
+    e, iu, iv = np.meshgrid(np.arange(40), np.arange(16), np.arange(16), indexing="ij")
+    cov, depth, tr = (np.asarray(a).reshape(40, 16, 16) for a in jax.vmap(
+        lambda s, a, b: avsm.segment_fragment(prims, s, axes, origin, cell, a, b))(
+            *(jnp.asarray(x.ravel(), jnp.int32) for x in (e, iu, iv))))
+    assert int(maps.counts[1]) == cov.sum() and cov.sum(axis=0).max() < 64
+    assert (cov.sum(axis=0) > 3).any()  # texels where several hairs meet
+    got_d, got_t = np.asarray(maps.depth[0]), np.asarray(maps.trans[0])
+    for u in range(16):
+        for v in range(16):
+            d = depth[:, u, v][cov[:, u, v]]
+            order = np.argsort(d, kind="stable")
+            n = d.size
+            np.testing.assert_allclose(got_d[u, v, :n], d[order], rtol=1e-6)
+            assert np.isinf(got_d[u, v, n:]).all()
+            want = np.cumprod(tr[:, u, v][cov[:, u, v]][order])
+            np.testing.assert_allclose(got_t[u, v, :n], want, rtol=1e-5, atol=1e-7)
+            np.testing.assert_allclose(got_t[u, v, n:], want[-1] if n else 1.0, rtol=1e-5)
+
+
+def test_group_sorts_by_texel_and_merges_one_depth_bin():
+    """``_group``: fragments of a texel come out front to back; two in one depth bin (extent /
+    2^b) become one at the deeper depth with the product of the taus; no-fragment rows last."""
+    r = 4
+    b = avsm_build.depth_bits(r)  # 27
+    tiny = 0.25 / 2 ** b  # a quarter bin
+    texel = jnp.asarray([5, 2, 5, 16, 5, 2], jnp.int32)  # 16 = r * r: no fragment
+    depth = jnp.asarray([0.5, 0.7, 0.25, 0.1, 0.5 + tiny, 0.2], jnp.float32)
+    tau = jnp.asarray([0.5, 0.9, 0.8, 0.1, 0.4, 0.6], jnp.float32)
+    t, d, tr = (np.asarray(a) for a in avsm_build._group(texel, depth, tau, 1.0, r))
+    np.testing.assert_array_equal(t[:4], [2, 2, 5, 5])
+    assert (t[4:] == r * r).all()
+    np.testing.assert_allclose(d[:4], [0.2, 0.7, 0.25, np.float32(0.5 + tiny)])
+    np.testing.assert_allclose(tr[:4], [0.6, 0.9, 0.8, 0.2], rtol=1e-6)
+
+
+def test_lookup_runs_the_selected_points_only(monkeypatch):
+    """Points outside ``point_sel`` get 0, the selected ones the value they get when all are
+    selected, through several lookup chunks (chunk of 16 points for 300 selected)."""
+    seg = random_slab()
+    prims, maps = maps_of(seg, [TILTED], 8, 4)
+    rng = np.random.default_rng(2)
+    pts = rng.uniform([-1, -1, 0.0], [1, 1, 0.5], (600, 3))
+    prim = rng.integers(0, 400, 600)
+    full = lookup(prims, maps, pts, prim)
+    monkeypatch.setattr(avsm, "LOOKUP_CHUNK", 16)
+    sel = rng.random(600) < 0.5
+    part = lookup(prims, maps, pts, prim, ok=sel)
+    np.testing.assert_array_equal(part[sel], full[sel])
+    assert (part[~sel] == 0).all() and (full[sel] < 1).any()
 
 
 # --- the renderer ---------------------------------------------------------------------------

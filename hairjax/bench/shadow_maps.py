@@ -8,10 +8,10 @@ One prepared scene, one process: the shadow-ray render of the config (the refere
 curve nodes). Per row: RMS (percent of [0, 1], clip(image, 0, 1), all pixels and channels)
 against the shadow-ray image, the median of --repeat transmittance-pass seconds (the map's
 build included, compile excluded), its ratio to the shadow rays', the build alone, the lookup
-(transmittance - build) and the texel walks' node visits per texel. The renders use one XLA
-host device per core, as the CLI's do. ``--ref-cache`` takes a ray-method shadow-ray render
-that ``bench.cone`` or ``bench.windows`` stored for the same config (the 16x16 reference of
-straight.hair costs minutes a render).
+(transmittance - build) and the map's fragments (segment x covered texel) per texel. The
+renders use one XLA host device per core, as the CLI's do. ``--ref-cache`` takes a ray-method
+shadow-ray render that ``bench.cone`` or ``bench.windows`` stored for the same config (the
+16x16 reference of straight.hair costs minutes a render).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from hairjax.bench import host_devices
 from hairjax.bench.cone import reference_cache
 from hairjax.config import load_config
 from hairjax.experiments.runner import rms_percent
-from hairjax.render import avsm
+from hairjax.render import avsm_build
 from hairjax.render.driver import prepare, render
 
 
@@ -79,7 +79,7 @@ def main(argv=None) -> int:
         print(f"# shadow rays: {rays}, {ref.counters['shadow_node_tests'] / max(rays, 1):.1f} "
               f"node visits per ray")
     print("| shadows | RMS vs rays % | transmittance s | x rays | build s | lookup s | "
-          "visits/texel | map MiB |")
+          "fragments/texel | map MiB |")
     print("|---|---|---|---|---|---|---|---|")
     print(f"| rays | 0 | {t_rays:.3f} | 1.00 | - | - | - | - |")
     rows = []
@@ -94,9 +94,9 @@ def main(argv=None) -> int:
         out, t, build = _run(c, scene, args.repeat)
         vis = "-"
         if c.render.shadows == "avsm":
-            maps, _ = avsm.prepare_maps(scene.tree, scene.prims, scene.lights,
+            maps, _ = avsm_build.prepare_maps(scene.prims, scene.lights,
                                         c.render.avsm_resolution, c.render.avsm_nodes)
-            vis = f"{int(maps.visits[0]) / (maps.depth.shape[0] * maps.resolution ** 2):.0f}"
+            vis = f"{int(maps.counts[1]) / (maps.depth.shape[0] * maps.resolution ** 2):.0f}"
         print(f"| {label} | {rms_percent(out.image, ref_image):.2f} | {t:.3f} | "
               f"{t / t_rays:.2f} | {build:.3f} | {t - build:.3f} | {vis} | "
               f"{out.shadow_volume['bytes'] / 2**20:.1f} |", flush=True)

@@ -175,11 +175,13 @@ class RenderConfig:
     shadows: str = _f("rays", choice("rays", "volume", "avsm"), "light transmittance: shadow "
                       "rays from every shading point (the paper's), a volumetric shadow map per "
                       "directional light, or an adaptive volumetric shadow map per directional "
-                      "light (texel rays with compressed transmittance curves)")
+                      "light (segments splatted to light-space texels, compressed "
+                      "transmittance curves)")
     shadow_grid: int = _f(128, integer(4, 512), "shadows = \"volume\": grid nodes (slices) per "
                           "light-space axis; memory 4 N^3 bytes per light")
-    avsm_resolution: int = _f(256, integer(2, 4096), "shadows = \"avsm\": texels per light-space "
-                              "axis; one BVH walk per texel and light")
+    avsm_resolution: int = _f(256, integer(2, 2048), "shadows = \"avsm\": texels per light-space "
+                              "axis (at most 2048: a fragment's 32-bit sort key keeps 9 bits of "
+                              "depth there)")
     avsm_nodes: int = _f(8, integer(1, 64), "shadows = \"avsm\": transmittance-curve nodes per "
                          "texel; memory 8 R^2 N bytes per light")
     lanes: int = _f(2048, integer(1, 1 << 20), "traversal lane-pool size")

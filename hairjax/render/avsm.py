@@ -3,21 +3,19 @@
 Beyond the paper (its conclusion proposes adaptive volumetric shadow maps, Salvi et al. 2010):
 a shadow ray per stored shading point and light costs a BVH walk per sample, yet light and hair
 are the same for every sample. Here each directional light gets, once per render, a light-space
-grid of R x R texels; each texel's ray is walked through the BVH once and keeps a compressed
-transmittance curve of N nodes, built with the adaptive-transparency insertion of
-``hairjax.fragments.at`` (the same compression the fragment lists use). Shading points look the
-curve up at their light-space depth. The cost is per texel, not per sample.
+grid of R x R texels, each keeping a compressed transmittance curve of N nodes built with the
+adaptive-transparency insertion of ``hairjax.fragments.at`` (the same compression the fragment
+lists use); shading points look the curve up at their light-space depth. This module holds the
+maps, a segment's fragment in a texel and the lookup; ``avsm_build`` builds the maps.
 
-The texel's curve. A texel stands for its square footprint (du x dv, across the light); its
-walk enters every node whose AABB, grown by the footprint's half-diagonal, meets the texel's
-centre ray (a conservative beam test: every segment the square's beam can touch is visited).
-Each segment the walk reaches is projected on the light plane, where the hair's shadow is a
-strip of width 2 r, and the strip is clipped to the texel's square (``segment_fragment``); the
-part inside gives its coverage of the texel c = (strip area inside) / (du dv), capped at 1, and
-the segment enters the curve as one fragment at the light-space depth of the clipped piece's middle
-with transmittance 1 - c (1 - tau): the average over the square of what a shadow ray through it
-would see (a hair covering the fraction c darkens that part only). Hairs in one texel multiply
-(unrelated positions across the square). A texel as wide as a hair (c -> 1) is a shadow ray.
+The texel's curve. A texel stands for its square footprint (du x dv, across the light). Each
+segment is projected on the light plane, where the hair's shadow is a strip of width 2 r, and
+the strip is clipped to the texel's square (``segment_fragment``); the part inside gives its
+coverage of the texel c = (strip area inside) / (du dv), capped at 1, and the segment enters the
+curve as one fragment at the light-space depth of the clipped piece's middle with transmittance
+1 - c (1 - tau): the average over the square of what a shadow ray through it would see (a hair
+covering the fraction c darkens that part only). Hairs in one texel multiply (unrelated
+positions across the square). A texel as wide as a hair (c -> 1) is a shadow ray.
 
 The lookup. Bilinear across the four texel centres around the point's (u, v); in depth, each
 texel's curve is the AT step function (``at_visibility``: the nodes strictly in front of the
@@ -35,33 +33,23 @@ exact. Point lights are not supported (the grid is orthographic; config.py rejec
 Shapes: E segments, NL lights, R = ``render.avsm_resolution`` texels per axis, N =
 ``render.avsm_nodes`` curve nodes.
 """
-
 from __future__ import annotations
 
 import dataclasses
 import functools
-import time
 
 import jax
 import jax.numpy as jnp
 
 from hairjax.fragments import at as atmod
-from hairjax.geometry.aabb import ray_aabb, safe_inv3
 from hairjax.render.volume_shadows import _basis
-from hairjax.traverse.closest import FAR
-from hairjax.traverse.pool import run_pool
-from hairjax.traverse.walk import walk_to_leaf
 
-NODES_PER_STEP = 4  # node visits per walk step, stopping at the first leaf (as anyhit's)
 DEPTH_EPS = 1e-5  # x the light-space depth extent: "just in front of" the own fragment
-# Texel walks differ in length: a small pool refills often (a 64 x 64 map built 2.6x slower
-# with 4096 lanes than with 512)
-LANES = 512
 
 
 @functools.partial(
     jax.tree_util.register_dataclass,
-    data_fields=["axes", "origin", "cell", "depth", "trans", "visits"],
+    data_fields=["axes", "origin", "cell", "depth", "trans", "counts"],
     meta_fields=[],
 )
 @dataclasses.dataclass(frozen=True)
@@ -73,7 +61,7 @@ class ShadowMaps:
     cell: jax.Array  # [NL, 3] (du, dv) texel size, and the depth extent along w
     depth: jax.Array  # [NL, R, R, N] float32 node depths from the front plane, +inf unused
     trans: jax.Array  # [NL, R, R, N] float32 transmittance behind each node
-    visits: jax.Array  # [2] int32 node visits and segments reached by all texel walks
+    counts: jax.Array  # [2] int32 candidate texels and fragments, summed over the lights
 
     @property
     def resolution(self) -> int:
@@ -83,7 +71,7 @@ class ShadowMaps:
         return int(sum(a.size * a.dtype.itemsize for a in jax.tree_util.tree_leaves(self)))
 
 
-def _frame(prims, travel, r):
+def grid_frame(prims, travel, r):
     """(axes [3, 3], origin [3], cell [3]) of one light's grid: R x R texels over the segments'
     light-space bounds padded by the largest radius; the front plane in front of all hair."""
     axes = _basis(travel)
@@ -160,71 +148,6 @@ def segment_fragment(prims, seg, axes, origin, cell, iu, iv):
     return covered, depth, 1.0 - c * (1.0 - prims.tau(seg))
 
 
-def texel_kernel(tree, prims, axes, origin, cell, r, nodes):
-    """Lane-pool kernel (init, step, done, emit) of texel walks for one light: item i is
-    texel (i // R, i % R); emits its AT curve and counts."""
-    num_nodes = tree.num_nodes
-    w = (axes[2, 0], axes[2, 1], axes[2, 2])
-    inv = safe_inv3(w)
-    grow = 0.5 * jnp.sqrt(cell[0] * cell[0] + cell[1] * cell[1])  # footprint half-diagonal
-
-    def origin_of(iu, iv):
-        u = origin[0] + (iu.astype(jnp.float32) + 0.5) * cell[0]
-        v = origin[1] + (iv.astype(jnp.float32) + 0.5) * cell[1]
-        return tuple(u * axes[0, k] + v * axes[1, k] + origin[2] * axes[2, k] for k in range(3))
-
-    def init(item):
-        live = item >= 0
-        i = jnp.maximum(item, 0)
-        return {"node": jnp.where(live, 0, num_nodes).astype(jnp.int32),
-                "iu": (i // r).astype(jnp.int32), "iv": (i % r).astype(jnp.int32),
-                "at": atmod.at_init(nodes), "tests": jnp.zeros((2,), jnp.int32)}
-
-    def step(lane):
-        o = origin_of(lane["iu"], lane["iv"])
-
-        def box_test(i):
-            lo, hi = tree.lo[i], tree.hi[i]
-            hit, _ = ray_aabb(o, inv, tuple(lo[k] - grow for k in range(3)),
-                              tuple(hi[k] + grow for k in range(3)), 0.0, FAR)
-            return hit, jnp.bool_(False)
-
-        node, found, seg, visits, _ = walk_to_leaf(tree, lane["node"], NODES_PER_STEP, box_test,
-                                                   jnp.int32(0))
-        covered, depth, tr = segment_fragment(prims, seg, axes, origin, cell, lane["iu"],
-                                              lane["iv"])
-        add = found & covered
-        # NaN leaves the AT state unchanged (at_insert): one insert per step, taken or not
-        at = atmod.at_insert(lane["at"], depth, jnp.where(add, tr, jnp.nan))
-        tests = lane["tests"] + jnp.stack([visits, found.astype(jnp.int32)])
-        return {**lane, "node": node, "at": at, "tests": tests}
-
-    def done(lane):
-        return lane["node"] >= num_nodes
-
-    def emit(lane):
-        return {"depth": lane["at"].depth, "trans": lane["at"].trans, "tests": lane["tests"]}
-
-    return init, step, done, emit
-
-
-@functools.partial(jax.jit, static_argnames=("r", "nodes", "lanes"))
-def build_maps(tree, prims, lights, *, r: int, nodes: int, lanes: int = LANES) -> ShadowMaps:
-    """The shadow maps of all lights (``lights.vec`` = travel directions; directional only)."""
-    axes, origin, cell = jax.vmap(lambda v: _frame(prims, v, r))(lights.vec)
-
-    def one(frame):
-        kern = texel_kernel(tree, prims, *frame, r, nodes)
-        res, _ = run_pool(kern, r * r, r * r, lanes=lanes)
-        return res
-
-    res = jax.lax.map(one, (axes, origin, cell))  # lights one after another
-    shape = (lights.count, r, r, nodes)
-    return ShadowMaps(axes=axes, origin=origin, cell=cell, depth=res["depth"].reshape(shape),
-                      trans=res["trans"].reshape(shape),
-                      visits=jnp.sum(res["tests"], axis=(0, 1)))
-
-
 def curve_at(depth, trans, z):
     """Transmittance of one texel's curve (``depth``, ``trans`` [N]) strictly in front of z."""
     return atmod.at_visibility(atmod.ATState(depth, trans, jnp.int32(0)), z)
@@ -256,42 +179,39 @@ def _lookup_one(prims, axes, origin, cell, depth, trans, p, prim):
     return total
 
 
-def avsm_transmittance_pass(maps: ShadowMaps, prims, points, point_prim, point_ok):
+LOOKUP_CHUNK = 8192  # points per lookup chunk: only the chunks holding selected points run
+
+
+def avsm_transmittance_pass(maps: ShadowMaps, prims, points, point_prim, point_sel):
     """Transmittance [S, K, Q, NL] for shading points [S, K, Q, 3] (``point_prim`` [S, K] their
-    segments, ``point_ok`` [S, K, Q] real points; the others get 0 as in the ray pass), and the
-    counts [3] (zeros: no shadow rays)."""
+    segments, ``point_sel`` [S, K, Q] the points to look up: the others get 0, as in the ray
+    pass), and the counts [3] (zeros: no shadow rays).
+
+    The selected points are gathered to the front and looked up LOOKUP_CHUNK at a time, in a
+    loop that stops after the last one: most of the [S, K, Q] slots are empty (short fragment
+    lists, hidden fragments), and a lookup over all of them cost ~10x the selected ones'."""
     s, k, q, _ = points.shape
+    n, nl = s * k * q, maps.depth.shape[0]
     flat = points.reshape(-1, 3)
-    xyz = (flat[:, 0], flat[:, 1], flat[:, 2])
     prim = jnp.broadcast_to(point_prim[:, :, None], (s, k, q)).reshape(-1)
+    sel = point_sel.reshape(-1)
+    num = jnp.sum(sel.astype(jnp.int32))
+    chunk = min(LOOKUP_CHUNK, n)
+    padded = -(-n // chunk) * chunk
+    idx = jnp.nonzero(sel, size=padded, fill_value=0)[0].astype(jnp.int32)
 
-    def per_light(grid):
-        axes, origin, cell, depth, trans = grid
-        return jax.vmap(lambda x, y, z, e: _lookup_one(prims, axes, origin, cell, depth, trans,
-                                                       (x, y, z), e))(*xyz, prim)
+    def one(i):  # [NL] for point i
+        p = (flat[i, 0], flat[i, 1], flat[i, 2])
+        return jnp.stack([_lookup_one(prims, maps.axes[li], maps.origin[li], maps.cell[li],
+                                      maps.depth[li], maps.trans[li], p, prim[i])
+                          for li in range(nl)])
 
-    # the lights one after another, each lookup vmapped over the points (volume_shadows' reason)
-    tr = jax.lax.map(per_light, (maps.axes, maps.origin, maps.cell, maps.depth, maps.trans))
-    tr = jnp.where(point_ok.reshape(1, -1), tr, 0.0)
-    return tr.T.reshape(s, k, q, -1), jnp.zeros((3,), jnp.int32)
+    def body(c, out):
+        ids = jax.lax.dynamic_slice(idx, (c * chunk,), (chunk,))
+        return jax.lax.dynamic_update_slice(out, jax.vmap(one)(ids), (c * chunk, 0))
 
-
-_BUILDS: dict = {}
-_MAX_BUILDS = 4
-
-
-def prepare_maps(tree, prims, lights, r: int, nodes: int):
-    """(ShadowMaps, {"compile": s, "build": s}): the maps of one render, the compile (first use
-    of these shapes only) timed apart from the build itself."""
-    t0 = time.perf_counter()
-    sig = jax.tree_util.tree_map(lambda a: (a.shape, str(a.dtype)), (tree, prims, lights))
-    key = (r, nodes, jax.tree_util.tree_structure((tree, prims, lights)), str(sig))
-    exe = _BUILDS.get(key)
-    if exe is None:
-        exe = build_maps.lower(tree, prims, lights, r=r, nodes=nodes).compile()
-        if len(_BUILDS) >= _MAX_BUILDS:
-            _BUILDS.pop(next(iter(_BUILDS)))
-        _BUILDS[key] = exe
-    t1 = time.perf_counter()
-    maps = jax.block_until_ready(exe(tree, prims, lights))
-    return maps, {"compile": t1 - t0, "build": time.perf_counter() - t1}
+    out = jax.lax.fori_loop(0, (num + chunk - 1) // chunk, body,
+                            jnp.zeros((padded, nl), jnp.float32))
+    dst = jnp.where(jnp.arange(padded) < num, idx, n)  # rows past the selected: dropped
+    tr = jnp.zeros((n, nl), jnp.float32).at[dst].set(out, mode="drop")
+    return tr.reshape(s, k, q, nl), jnp.zeros((3,), jnp.int32)

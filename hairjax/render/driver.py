@@ -20,7 +20,7 @@ import numpy as np
 from hairjax.config import Config
 from hairjax.render import compiled as compiled_passes
 from hairjax.render import stages
-from hairjax.render.avsm import prepare_maps
+from hairjax.render.avsm_build import prepare_maps
 from hairjax.render.fragments import Capacities
 from hairjax.render.prepare import Scene, prepare
 from hairjax.render.result import RenderResult, Status
@@ -127,8 +127,8 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
         transmit = stages.volume_transmit
         shadow_src, vol_times = prepare_volumes(scene.prims, scene.lights, r.shadow_grid)
     elif r.shadows == "avsm":
-        transmit = stages.avsm_transmit
-        shadow_src, vol_times = prepare_maps(scene.tree, scene.prims, scene.lights,
+        transmit = functools.partial(stages.avsm_transmit, min_weight=r.shadow_min_weight)
+        shadow_src, vol_times = prepare_maps(scene.prims, scene.lights,
                                              r.avsm_resolution, r.avsm_nodes)
     # the pass cache lowers the transmittance pass on ``scene.tree``: hand it the source instead
     lowered_scene = dataclasses.replace(scene, tree=shadow_src)

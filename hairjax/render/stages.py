@@ -74,12 +74,13 @@ def volume_transmit(volumes, prims, lights, frags: Fragments):
         frags.frag_prim, 0), frags.point_ok)
 
 
-@jax.jit
-def avsm_transmit(maps, prims, lights, frags: Fragments):
-    """shadows = "avsm": the adaptive shadow-map lookup in place of the shadow rays."""
+@functools.partial(jax.jit, static_argnames=("min_weight",))
+def avsm_transmit(maps, prims, lights, frags: Fragments, *, min_weight=0.0):
+    """shadows = "avsm": the adaptive shadow-map lookup in place of the shadow rays, at the
+    points ``shadow_points`` selects (those the rays would be cast from)."""
     del lights  # the light frames are in the maps
     return avsm_transmittance_pass(maps, prims, frags.points, jnp.maximum(
-        frags.frag_prim, 0), frags.point_ok)
+        frags.frag_prim, 0), shadow_points(frags, min_weight))
 
 
 @functools.partial(jax.jit, static_argnames=("shading",))
