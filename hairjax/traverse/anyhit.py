@@ -16,9 +16,9 @@ ungated walk's speed over five jobs, transmittance bit-identical
 (``python -m hairjax.bench.shadow_walk``, experiments/results/bench/shadow_walk.md). A
 hybrid tree's OBB leaves are gated by their world AABB, not their OBB: the OBB test (a frame
 built, the ray transformed) cost the hybrid's transmittance pass 1.5x on opaque straight.hair,
-cone 2x2 at 128x128. So the walk, and its result, are the same for an AABB and a hybrid tree of the same topology
-(tests/test_traverse.py); the hybrid's OBBs serve the closest-k walks, where a leaf box
-compares its entry with the cut-off.
+cone 2x2 at 128x128. So the walk, and its result, are the same for an AABB and a hybrid tree
+of the same topology (tests/test_traverse.py); the hybrid's OBBs serve the closest-k walks,
+where a leaf box compares its entry with the cut-off.
 
 Only ~14% of a shadow ray's visits are leaves (default scene), so a step makes up to
 ``NODES_PER_STEP`` visits before its one cylinder test: on the default scene's 1.2M shadow rays
