@@ -8,10 +8,11 @@ One prepared scene, one process: the shadow-ray render of the config (the refere
 curve nodes). Per row: RMS (percent of [0, 1], clip(image, 0, 1), all pixels and channels)
 against the shadow-ray image, the median of --repeat transmittance-pass seconds (the map's
 build included, compile excluded), its ratio to the shadow rays', the build alone, the lookup
-(transmittance - build) and the map's fragments (segment x covered texel) per texel. The
-renders use one XLA host device per core, as the CLI's do. ``--ref-cache`` takes a ray-method
-shadow-ray render that ``bench.cone`` or ``bench.windows`` stored for the same config (the
-16x16 reference of straight.hair costs minutes a render).
+(transmittance - build) and the map's fragments (segment x covered texel) per texel, with the
+mean difference and the RMS of 8x8-pixel means (``error_parts``). The renders use one XLA host
+device per core, as the CLI's do. ``--ref-cache`` takes a ray-method shadow-ray render that
+``bench.cone`` or ``bench.windows`` stored for the same config (the 16x16 reference of
+straight.hair costs minutes a render).
 """
 
 from __future__ import annotations
@@ -37,6 +38,17 @@ def _run(cfg, scene, repeat):
     trans = statistics.median(o.timings["transmittance"] for o in outs)
     build = statistics.median(o.shadow_volume["build"] for o in outs)
     return outs[-1], trans, build
+
+
+def error_parts(img, ref, box: int = 8):
+    """(mean difference, RMS of the differences' means over box x box pixel blocks), percent of
+    [0, 1] as ``rms_percent``: the bias, and the error left at a coarser scale. An error that
+    is pixel-scale noise (the shadow rays' sharp per-point hits against the map's texel
+    average) falls with the box; a bias or a misplaced shadow does not."""
+    d = np.clip(img, 0, 1) - np.clip(ref, 0, 1)
+    h, w = d.shape[0] // box * box, d.shape[1] // box * box
+    coarse = d[:h, :w].reshape(h // box, box, w // box, box, -1).mean(axis=(1, 3))
+    return 100.0 * float(d.mean()), 100.0 * float(np.sqrt(np.mean(coarse ** 2)))
 
 
 def main(argv=None) -> int:
@@ -78,10 +90,10 @@ def main(argv=None) -> int:
         rays = ref.counters["shadow_rays"]
         print(f"# shadow rays: {rays}, {ref.counters['shadow_node_tests'] / max(rays, 1):.1f} "
               f"node visits per ray")
-    print("| shadows | RMS vs rays % | transmittance s | x rays | build s | lookup s | "
-          "fragments/texel | map MiB |")
-    print("|---|---|---|---|---|---|---|---|")
-    print(f"| rays | 0 | {t_rays:.3f} | 1.00 | - | - | - | - |")
+    print("| shadows | RMS vs rays % | mean diff % | RMS of 8x8 means % | transmittance s | "
+          "x rays | build s | lookup s | fragments/texel | map MiB |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    print(f"| rays | 0 | 0 | 0 | {t_rays:.3f} | 1.00 | - | - | - | - |")
     rows = []
     if args.grid:
         rows.append(("volume " + str(args.grid), cfg.with_render(shadows="volume",
@@ -95,9 +107,11 @@ def main(argv=None) -> int:
         vis = "-"
         if c.render.shadows == "avsm":
             maps, _ = avsm_build.prepare_maps(scene.prims, scene.lights,
-                                        c.render.avsm_resolution, c.render.avsm_nodes)
+                                              c.render.avsm_resolution, c.render.avsm_nodes)
             vis = f"{int(maps.counts[1]) / (maps.depth.shape[0] * maps.resolution ** 2):.0f}"
-        print(f"| {label} | {rms_percent(out.image, ref_image):.2f} | {t:.3f} | "
+        bias, coarse = error_parts(out.image, ref_image)
+        print(f"| {label} | {rms_percent(out.image, ref_image):.2f} | {bias:+.3f} | "
+              f"{coarse:.2f} | {t:.3f} | "
               f"{t / t_rays:.2f} | {build:.3f} | {t - build:.3f} | {vis} | "
               f"{out.shadow_volume['bytes'] / 2**20:.1f} |", flush=True)
     return 0
