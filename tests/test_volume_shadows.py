@@ -15,7 +15,7 @@ from hairjax import oracle
 from hairjax.config import LightConfig, config_from_dict
 from hairjax.errors import ConfigError
 from hairjax.hair import Segments
-from hairjax.render import driver
+from hairjax.render import builds, driver
 from hairjax.render import volume_shadows as vs
 from hairjax.render.passes import Lights
 from hairjax.traverse.prims import Prims
@@ -179,10 +179,10 @@ def test_volume_render_runs_and_stays_close_to_ray_shadows():
     do not change coverage), and an RMS to the ray-shadow image below 3% of [0, 1] (measured
     ~1.8%) while not identical (the estimate does differ)."""
     rays = driver.render(cfg(), scene())
-    builds = len(vs._BUILDS)
+    cached = len(builds._BUILDS)
     vol = driver.render(cfg(shadows="volume", shadow_grid=32), scene())
     again = driver.render(cfg(shadows="volume", shadow_grid=32), scene())
-    assert len(vs._BUILDS) <= builds + 1 and again.shadow_volume["compile"] < 1.0
+    assert len(builds._BUILDS) <= cached + 1 and again.shadow_volume["compile"] < 1.0
     np.testing.assert_array_equal(vol.image, again.image)
     img = vol.image
     assert np.isfinite(img).all() and (img >= 0).all()

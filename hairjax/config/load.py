@@ -85,6 +85,11 @@ def _resolve(raw: dict, ctx: Context, base_dir: Path, default_name: str) -> Conf
             if lt.kind != "directional":
                 raise ctx.error(f"lights.{i}.kind", f'render.shadows = "{r.shadows}" needs '
                                 'directional lights (use shadows = "rays")', lt.kind)
+    if r.shadows == "rays" and r.shadow_rays == "grid":
+        for i, lt in enumerate(lights):
+            if lt.kind != "directional":
+                raise ctx.error(f"lights.{i}.kind", 'render.shadow_rays = "grid" needs '
+                                'directional lights (use shadow_rays = "bvh")', lt.kind)
     return Config(name=name, output=top.output, scene=s, camera=c, image=sec["image"], render=r,
                   lights=lights, shading=sec["shading"])
 

@@ -177,6 +177,13 @@ class RenderConfig:
                       "directional light, or an adaptive volumetric shadow map per directional "
                       "light (segments splatted to light-space texels, compressed "
                       "transmittance curves)")
+    shadow_rays: str = _f("bvh", choice("bvh", "grid"), "shadows = \"rays\": what the shadow "
+                          "rays walk to find the hair they cross: the BVH, or a light-space grid "
+                          "per directional light whose texels list the segments over them (the "
+                          "same hits)")
+    light_grid: int = _f(0, integer(0, 2048), "shadow_rays = \"grid\": texels per light-space "
+                         "axis (0: the finest power of two at which a segment covers at most 20 "
+                         "texels on average)")
     shadow_grid: int = _f(128, integer(4, 512), "shadows = \"volume\": grid nodes (slices) per "
                           "light-space axis; memory 4 N^3 bytes per light")
     avsm_resolution: int = _f(256, integer(2, 2048), "shadows = \"avsm\": texels per light-space "

@@ -42,7 +42,6 @@ import jax
 import jax.numpy as jnp
 
 from hairjax.fragments import at as atmod
-from hairjax.render.volume_shadows import _basis
 
 DEPTH_EPS = 1e-5  # x the light-space depth extent: "just in front of" the own fragment
 
@@ -69,18 +68,6 @@ class ShadowMaps:
 
     def nbytes(self) -> int:
         return int(sum(a.size * a.dtype.itemsize for a in jax.tree_util.tree_leaves(self)))
-
-
-def grid_frame(prims, travel, r):
-    """(axes [3, 3], origin [3], cell [3]) of one light's grid: R x R texels over the segments'
-    light-space bounds padded by the largest radius; the front plane in front of all hair."""
-    axes = _basis(travel)
-    ends = jnp.concatenate([prims.p0, prims.p1]) @ axes.T  # [2E, 3]
-    pad = jnp.max(prims.radius)
-    lo = jnp.min(ends, axis=0) - 2.0 * pad
-    hi = jnp.max(ends, axis=0) + 2.0 * pad
-    ext = jnp.maximum(hi - lo, 1e-6 * (1.0 + jnp.max(jnp.abs(ends))))  # flat scenes
-    return axes, lo, ext / jnp.asarray([r, r, 1.0], jnp.float32)
 
 
 def _project(p, axes, origin):

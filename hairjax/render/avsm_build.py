@@ -23,7 +23,9 @@ import jax
 import jax.numpy as jnp
 
 from hairjax.fragments import at as atmod
-from hairjax.render.avsm import ShadowMaps, grid_frame, segment_fragment
+from hairjax.render.avsm import ShadowMaps, segment_fragment
+from hairjax.render.builds import run_build
+from hairjax.traverse.light_grid import depth_bits, expand, grid_capacity, grid_frame
 from hairjax.traverse.pool import run_pool
 
 
@@ -119,12 +121,6 @@ def _curve_kernel(start, stop, depth, trans, first):
     return init, step, done, emit
 
 
-def depth_bits(r: int) -> int:
-    """Bits of quantised depth in a fragment's 32-bit sort key, beside the texel's (r * r ids
-    and the sentinel r * r): 11 at 1024 texels per axis, 9 at 2048."""
-    return 32 - (r * r).bit_length()
-
-
 def _group(texel, depth, tr, extent, r):
     """The fragments [F] (``texel`` r * r for none) grouped by texel, front to back: (texel,
     depth, tau) [F], fragments of one texel whose depths share one of 2^b bins of the depth
@@ -158,18 +154,12 @@ def _splat_one(prims, frame, r, nodes, capacity):
     axes, origin, cell = frame
     sp = _spans(prims, axes, origin, cell, r)
     count = sp["nk"] * sp["nm"]
-    ends = jnp.cumsum(count)  # [E]
-    slot = jnp.arange(capacity, dtype=jnp.int32)
-    # slot -> segment: a 1 at each segment's first slot, summed (segments with no candidates
-    # share the next one's first slot, so the sum steps over them); cheaper than a search
-    seg = jnp.cumsum(jnp.zeros((capacity,), jnp.int32).at[ends - count].add(1, mode="drop")) - 1
-    seg = jnp.clip(seg, 0, count.shape[0] - 1)
-    local = slot - (ends[seg] - count[seg])
+    seg, local, used = expand(count, capacity)
     iu, iv, inside = _candidate(sp, seg, local, r)
     covered, depth, tr = jax.vmap(
         lambda e, a, b: segment_fragment(prims, e, axes, origin, cell, a, b))(
             seg, jnp.clip(iu, 0, r - 1), jnp.clip(iv, 0, r - 1))
-    real = (slot < ends[-1]) & inside & covered
+    real = used & inside & covered
     texel = jnp.where(real, iu * r + iv, r * r)  # r * r: no fragment, sorted behind all
     texel, depth, tr = _group(texel, depth, tr, cell[2], r)
     per_texel = jnp.zeros((r * r + 1,), jnp.int32).at[texel].add(1)[:-1]
@@ -193,7 +183,7 @@ def _splat_one(prims, frame, r, nodes, capacity):
     dst = jnp.where(jnp.arange(r * r) < nover, ids, r * r)  # rows past the overflows: dropped
     out_d = out_d.at[dst].set(res["depth"], mode="drop")
     out_t = out_t.at[dst].set(res["trans"], mode="drop")
-    return out_d, out_t, jnp.stack([ends[-1], jnp.sum(real.astype(jnp.int32))])
+    return out_d, out_t, jnp.stack([jnp.sum(count), jnp.sum(real.astype(jnp.int32))])
 
 
 @functools.partial(jax.jit, static_argnames=("r", "nodes", "capacity"))
@@ -208,32 +198,12 @@ def build_maps(prims, lights, *, r: int, nodes: int, capacity: int) -> ShadowMap
                       trans=trans.reshape(shape), counts=jnp.sum(counts, axis=0))
 
 
-_BUILDS: dict = {}
-_MAX_BUILDS = 4
-
-
-def _capacity(n: int) -> int:
-    """Candidate slots for ``n`` candidates: n rounded up to 1/8 of its power of two (a few
-    compiled sizes, at most 12.5% unused)."""
-    step = max(1, 1 << max(int(n).bit_length() - 4, 0))
-    return max(step, -(-int(n) // step) * step)
-
-
 def prepare_maps(prims, lights, r: int, nodes: int):
     """(ShadowMaps, {"compile": s, "build": s}): the maps of one render, the compile (first use
     of these shapes only) timed apart from the build itself. The candidate count is read first
     (one small pass) to size the splat's arrays."""
     t0 = time.perf_counter()
-    capacity = _capacity(int(jnp.max(_count_jit(prims, lights, r))))
+    capacity = grid_capacity(int(jnp.max(_count_jit(prims, lights, r))))
     t_count = time.perf_counter() - t0
-    sig = jax.tree_util.tree_map(lambda a: (a.shape, str(a.dtype)), (prims, lights))
-    key = (r, nodes, capacity, jax.tree_util.tree_structure((prims, lights)), str(sig))
-    exe = _BUILDS.get(key)
-    if exe is None:
-        exe = build_maps.lower(prims, lights, r=r, nodes=nodes, capacity=capacity).compile()
-        if len(_BUILDS) >= _MAX_BUILDS:
-            _BUILDS.pop(next(iter(_BUILDS)))
-        _BUILDS[key] = exe
-    t1 = time.perf_counter()
-    maps = jax.block_until_ready(exe(prims, lights))
-    return maps, {"compile": t1 - t0 - t_count, "build": time.perf_counter() - t1 + t_count}
+    maps, times = run_build(build_maps, (prims, lights), r=r, nodes=nodes, capacity=capacity)
+    return maps, {**times, "build": times["build"] + t_count}

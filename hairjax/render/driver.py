@@ -21,6 +21,7 @@ from hairjax.config import Config
 from hairjax.render import compiled as compiled_passes
 from hairjax.render import stages
 from hairjax.render.avsm_build import prepare_maps
+from hairjax.render.builds import prepare_grid
 from hairjax.render.fragments import Capacities
 from hairjax.render.prepare import Scene, prepare
 from hairjax.render.result import RenderResult, Status
@@ -126,6 +127,9 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
     if r.shadows == "volume":
         transmit = stages.volume_transmit
         shadow_src, vol_times = prepare_volumes(scene.prims, scene.lights, r.shadow_grid)
+    elif r.shadows == "rays" and r.shadow_rays == "grid":  # shadows = "rays" through a light grid: the same hits
+        shadow_src, vol_times = prepare_grid(scene.prims, scene.lights, r.light_grid,
+                                             r.memory_budget_mb)
     elif r.shadows == "avsm":
         transmit = functools.partial(stages.avsm_transmit, min_weight=r.shadow_min_weight)
         shadow_src, vol_times = prepare_maps(scene.prims, scene.lights,
@@ -199,7 +203,7 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
         total_rays_per_second=(samples + int(shadow_tests[2]))
         / max(clock.times["trace"] + clock.times["transmittance"], 1e-9),
         tiles=len(starts),
-        shadow_volume={**vol_times, "bytes": 0 if r.shadows == "rays" else shadow_src.nbytes()},
+        shadow_volume={**vol_times, "bytes": 0 if shadow_src is scene.tree else shadow_src.nbytes()},
         devices=len(devices),
         tile_pixels=per_tile,
         tile_samples=capacity,

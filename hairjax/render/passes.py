@@ -25,6 +25,8 @@ from hairjax.fragments import sparse
 from hairjax.render import shade as shademod
 from hairjax.traverse.anyhit import shadow_kernel_of
 from hairjax.traverse.closest import FAR
+from hairjax.traverse.light_grid import LightGrid
+from hairjax.traverse.light_grid import shadow_kernel_of as grid_kernel_of
 from hairjax.traverse.pool import run_pool
 
 
@@ -99,7 +101,9 @@ def shadow_queue(lights, points, point_prim, point_ok):
 def transmittance_pass(tree, prims, lights, points, point_prim, point_ok, *, threshold, lanes,
                        refill_every):
     """Shadow transmittance [S, K, Q, NL] for shading points [S, K, Q, 3], and the counts
-    [3] (node box tests, primitive tests, shadow rays cast).
+    [3] (node box tests, primitive tests, shadow rays cast). ``tree``: the BVH the shadow rays
+    walk, or a ``LightGrid`` (``hairjax.traverse.light_grid``, directional lights only) whose
+    texels list their cylinders.
 
     ``point_prim`` [S, K] is the segment each fragment lies on (excluded from its own shadow
     rays), ``point_ok`` [S, K, Q] marks real points. Invalid points get transmittance 0 and
@@ -108,7 +112,10 @@ def transmittance_pass(tree, prims, lights, points, point_prim, point_ok, *, thr
     s, k, q, _ = points.shape
     nl = lights.count
     ray_of, idx, num, cap = shadow_queue(lights, points, point_prim, point_ok)
-    kernel = shadow_kernel_of(tree, prims, ray_of, threshold=threshold)
+    if isinstance(tree, LightGrid):
+        kernel = grid_kernel_of(tree, prims, ray_of, lambda i: idx[i] % nl, threshold=threshold)
+    else:
+        kernel = shadow_kernel_of(tree, prims, ray_of, threshold=threshold)
     res, _ = run_pool(kernel, num, cap, lanes=lanes, refill_every=refill_every)
     live = jnp.arange(cap) < num
     trans = jnp.zeros((cap,), jnp.float32).at[jnp.where(live, idx, cap)].set(

@@ -55,11 +55,13 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from hairjax.geometry.frames import light_basis
+from hairjax.render.builds import run_build
 
 # Splat points per segment: enough for a spacing of at most half a cell along every grid axis
 # (the bilinear splat then leaves no beading), at most MAX_SAMPLES (the splat's cost is E x M).
@@ -92,21 +94,11 @@ class ShadowVolumes:
         return int(sum(a.size * a.dtype.itemsize for a in jax.tree_util.tree_leaves(self)))
 
 
-def _basis(travel):
-    """[3, 3] rows u, v, w: w = unit travel direction, u, v across it (a right-handed frame)."""
-    w = travel / jnp.linalg.norm(travel)
-    # helper: the coordinate axis least aligned with w, so the cross product is well conditioned
-    helper = jnp.eye(3, dtype=jnp.float32)[jnp.argmin(jnp.abs(w))]
-    u = jnp.cross(helper, w)
-    u = u / jnp.linalg.norm(u)
-    return jnp.stack([u, jnp.cross(w, u), w])
-
-
 def _frame(prims, travel, n):
     """(axes [3, 3], origin [3], cell [3]) of one light's grid: it spans the segments' light-space
     bounds padded by the largest radius; u, v with n nodes (n - 1 intervals, each at least a hair
     diameter), w with n slices."""
-    axes = _basis(travel)
+    axes = light_basis(travel)
     ends = jnp.concatenate([prims.p0, prims.p1]) @ axes.T  # [2E, 3]
     pad = jnp.max(prims.radius)
     lo = jnp.min(ends, axis=0) - pad
@@ -274,25 +266,10 @@ def volume_transmittance_pass(vol: ShadowVolumes, prims, points, point_prim, poi
     return trans.T.reshape(s, k, q, -1), jnp.zeros((3,), jnp.int32)
 
 
-# Compiled builds by (N, M, input shapes): a render builds its maps once, and a rate sweep over
-# one scene reuses the executable; a handful of entries (each holds XLA:CPU memory maps).
-_BUILDS: dict = {}
-_MAX_BUILDS = 4
 
 
 def prepare_volumes(prims, lights, n: int):
     """(ShadowVolumes, {"compile": s, "build": s}): the maps of one render, the compile (first
     use of these shapes only) timed apart from the build itself."""
-    t0 = time.perf_counter()
     m = samples_per_segment(prims, lights, n)
-    sig = jax.tree_util.tree_map(lambda a: (a.shape, str(a.dtype)), (prims, lights))
-    key = (n, m, jax.tree_util.tree_structure((prims, lights)), str(sig))
-    exe = _BUILDS.get(key)
-    if exe is None:
-        exe = build_volumes.lower(prims, lights, n=n, m=m).compile()
-        if len(_BUILDS) >= _MAX_BUILDS:
-            _BUILDS.pop(next(iter(_BUILDS)))
-        _BUILDS[key] = exe
-    t1 = time.perf_counter()
-    vol = jax.block_until_ready(exe(prims, lights))
-    return vol, {"compile": t1 - t0, "build": time.perf_counter() - t1}
+    return run_build(build_volumes, (prims, lights), n=n, m=m)

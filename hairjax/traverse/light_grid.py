@@ -1,0 +1,275 @@
+"""Shadow rays walked through a light grid instead of the BVH (``render.shadow_rays = "grid"``).
+
+Every shadow ray to a directional light travels along the same direction, so the hair it can
+meet is fixed by where it starts on the light's plane. Per light, a grid of R x R texels on
+that plane lists, in each texel, every segment whose shadow could fall on it (the light buffer
+of Haines and Greenberg 1986, orthographic). A shadow ray then tests the cylinders of its
+origin's texel, and no box. A BVH walk reaches the same cylinders through ~115 node boxes per
+ray on the default job (``python -m hairjax.bench.shadow_visits``), and most of those boxes are
+crossed by rays that reach the light, so no order of the walk can skip them.
+
+The list is conservative, so the hits are the BVH walk's: a segment's capped cylinder lies in
+its capsule (the segment swept by a ball of its radius), whose shadow lies in the projected
+centre line swept by a square of half-side rho >= the radius (``_spans``). rho carries a float
+margin of 1e-6 of the scene's coordinate scale, above the rounding of the projections (a few
+ulps of the coordinates) on which the texel of a ray and of a segment are both computed. The
+cylinder test itself is ``prims.prim_hit``, the BVH walk's, with the same excluded origin
+segment.
+
+Front to back. A texel's entries are sorted by the nearest depth (along the light's travel) of
+their capsule, quantised down to one of 2^b bins of the grid's depth extent: a ray from depth
+w meets only hair in front of it, so it stops at the first entry of a bin past w's (those and
+all after them lie wholly behind it). It also stops once its transmittance falls below the
+threshold, as the BVH walk does; the two see the hits in different orders, so where either
+stops the results may differ (both below the threshold), and elsewhere only by the order of
+one float product (tests/test_light_grid.py).
+
+One sort of (key, segment) pairs builds the lists; the count of entries is read first on the
+host to size it (``grid_capacity``). Shapes: E segments, NL lights, R texels per axis, C entry
+slots per light.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+
+from hairjax.geometry.frames import light_basis
+from hairjax.traverse.prims import prim_hit
+
+ENTRIES_PER_STEP = 4  # cylinder tests per lane-pool step (amortises the pool's refill)
+COORD_MARGIN = 1e-6  # x the largest coordinate: above the projections' rounding (docstring)
+
+
+@functools.partial(
+    jax.tree_util.register_dataclass,
+    data_fields=["axes", "origin", "cell", "start", "key", "prim"],
+    meta_fields=[],
+)
+@dataclasses.dataclass(frozen=True)
+class LightGrid:
+    """One texel grid per directional light, all of one shape."""
+
+    axes: jax.Array  # [NL, 3, 3] float32 rows u, v, w (w = the light's travel direction)
+    origin: jax.Array  # [NL, 3] (u, v) of the grid's corner, w of the front plane
+    cell: jax.Array  # [NL, 3] (du, dv) texel size, and the depth extent along w
+    start: jax.Array  # [NL, R R + 1] int32 first entry of each texel (CSR offsets)
+    key: jax.Array  # [NL, C] uint32 (texel << b) | near-depth bin, sorted; unused slots last
+    prim: jax.Array  # [NL, C] int32 the entry's segment
+
+    @property
+    def resolution(self) -> int:
+        return math.isqrt(self.start.shape[1] - 1)
+
+    def nbytes(self) -> int:
+        return int(sum(a.size * a.dtype.itemsize for a in jax.tree_util.tree_leaves(self)))
+
+
+def grid_frame(prims, travel, r):
+    """(axes [3, 3], origin [3], cell [3]) of one light's grid: R x R texels over the segments'
+    light-space bounds padded by twice the largest radius; the front plane in front of all
+    hair, the depth extent behind all of it."""
+    axes = light_basis(travel)
+    ends = jnp.concatenate([prims.p0, prims.p1]) @ axes.T  # [2E, 3]
+    pad = jnp.max(prims.radius)
+    lo = jnp.min(ends, axis=0) - 2.0 * pad
+    hi = jnp.max(ends, axis=0) + 2.0 * pad
+    ext = jnp.maximum(hi - lo, 1e-6 * (1.0 + jnp.max(jnp.abs(ends))))  # flat scenes
+    return axes, lo, ext / jnp.asarray([r, r, 1.0], jnp.float32)
+
+
+def depth_bits(r: int) -> int:
+    """Bits of quantised depth in a 32-bit key beside the texel's (r * r ids and the sentinel
+    r * r): 14 at 128 texels per axis, 9 at 2048."""
+    return 32 - (r * r).bit_length()
+
+
+def _spans(prims, axes, origin, cell, r):
+    """Per segment [E]: the texel columns (along its projection's major axis k, in texel units)
+    its shadow can touch, ``k0`` and ``nk`` of them, a bound ``nm`` on the rows it touches in
+    one column, and what ``_candidate`` needs to place them.
+
+    The shadow lies in the centre line a -> b swept by a rho-square; in column [c, c + 1] it is
+    the line's part with k in [c - rho_k, c + 1 + rho_k], moving in m by at most slope (1 + 2
+    rho_k) (slope = |dm / dk| <= 1 on the major axis), widened by rho_m on each side: at most
+    floor(slope (1 + 2 rho_k) + 2 rho_m) + 2 rows."""
+    scale = jnp.max(jnp.abs(jnp.concatenate([prims.p0, prims.p1])))
+    rho = prims.radius * (1.0 + 1e-4) + COORD_MARGIN * scale  # [E] world units
+    a = (prims.p0 @ axes.T - origin[None]) / cell[None]  # [E, 3] texel units (w: extents)
+    b = (prims.p1 @ axes.T - origin[None]) / cell[None]
+    along_u = jnp.abs(b[:, 0] - a[:, 0]) >= jnp.abs(b[:, 1] - a[:, 1])
+    ka, kb = (jnp.where(along_u, g[:, 0], g[:, 1]) for g in (a, b))
+    ma, mb = (jnp.where(along_u, g[:, 1], g[:, 0]) for g in (a, b))
+    rk = rho / jnp.where(along_u, cell[0], cell[1])
+    rm = rho / jnp.where(along_u, cell[1], cell[0])
+    dk = kb - ka
+    flat = jnp.abs(dk) < 1e-6  # a point-like shadow: every column of [k - rho, k + rho]
+    slope = jnp.where(flat, 0.0, jnp.abs(mb - ma) / jnp.where(flat, 1.0, jnp.abs(dk)))
+    lo = jnp.clip(jnp.floor(jnp.minimum(ka, kb) - rk), 0, r - 1)
+    hi = jnp.clip(jnp.floor(jnp.maximum(ka, kb) + rk), 0, r - 1)
+    nm = jnp.clip(jnp.floor(slope * (1.0 + 2.0 * rk) + 2.0 * rm) + 2, 1, r)
+    near = jnp.minimum(a[:, 2], b[:, 2]) - rho / cell[2]  # [E] fraction of the depth extent
+    return {"along_u": along_u, "k0": lo.astype(jnp.int32),
+            "nk": (hi - lo + 1).astype(jnp.int32), "nm": nm.astype(jnp.int32), "ka": ka,
+            "dk": dk, "ma": ma, "mb": mb, "rk": rk, "rm": rm, "flat": flat, "near": near}
+
+
+def _candidate(sp, seg, local, r):
+    """Texel id of candidate ``local`` of segment ``seg`` (r * r where it is outside the grid or
+    the shadow's rows in its column): column k0 + local // nm, row local % nm from the lowest
+    row the shadow can reach in that column."""
+    g = {n: v[seg] for n, v in sp.items()}
+    ik = g["k0"] + local // g["nm"]
+    q = jnp.where(g["flat"], 1.0, g["dk"])
+    ta = (ik - g["rk"] - g["ka"]) / q
+    tb = (ik + 1 + g["rk"] - g["ka"]) / q
+    t0 = jnp.where(g["flat"], 0.0, jnp.clip(jnp.minimum(ta, tb), 0.0, 1.0))
+    t1 = jnp.where(g["flat"], 1.0, jnp.clip(jnp.maximum(ta, tb), 0.0, 1.0))
+    m0 = g["ma"] + t0 * (g["mb"] - g["ma"])
+    m1 = g["ma"] + t1 * (g["mb"] - g["ma"])
+    row_lo = jnp.floor(jnp.minimum(m0, m1) - g["rm"]).astype(jnp.int32)
+    row_hi = jnp.floor(jnp.maximum(m0, m1) + g["rm"]).astype(jnp.int32)
+    im = row_lo + local % g["nm"]
+    iu = jnp.where(g["along_u"], ik, im)
+    iv = jnp.where(g["along_u"], im, ik)
+    ok = (im <= row_hi) & (iu >= 0) & (iu < r) & (iv >= 0) & (iv < r)
+    return jnp.where(ok, iu * r + iv, r * r)
+
+
+def _count(prims, lights, r):
+    """[NL] int32: candidate texels over all segments, per light (sizes the build's arrays)."""
+
+    def one(v):
+        axes, origin, cell = grid_frame(prims, v, r)
+        sp = _spans(prims, axes, origin, cell, r)
+        return jnp.sum(sp["nk"] * sp["nm"])
+
+    return jax.vmap(one)(lights.vec)
+
+
+count_entries = jax.jit(_count)  # r traced: one compile serves every resolution
+
+
+def grid_capacity(n: int) -> int:
+    """Slots for ``n`` entries: n rounded up to 1/8 of its power of two (a few compiled sizes,
+    at most 12.5% unused)."""
+    step = max(1, 1 << max(int(n).bit_length() - 4, 0))
+    return max(step, -(-int(n) // step) * step)
+
+
+def expand(count, capacity):
+    """Slots [capacity] for ``count`` [E] consecutive slots per segment: (segment [C], index
+    among its own slots [C], slot in use [C])."""
+    ends = jnp.cumsum(count)  # [E]
+    slot = jnp.arange(capacity, dtype=jnp.int32)
+    # a 1 at each segment's first slot, summed (segments with no slots share the next one's
+    # first slot, so the sum steps over them); cheaper than a search
+    seg = jnp.cumsum(jnp.zeros((capacity,), jnp.int32).at[ends - count].add(1, mode="drop")) - 1
+    seg = jnp.clip(seg, 0, count.shape[0] - 1)
+    return seg, slot - (ends[seg] - count[seg]), slot < ends[-1]
+
+
+def _build_one(prims, frame, r, capacity):
+    """One light's (start [R R + 1], key [C], prim [C])."""
+    axes, origin, cell = frame
+    sp = _spans(prims, axes, origin, cell, r)
+    seg, local, used = expand(sp["nk"] * sp["nm"], capacity)
+    texel = jnp.where(used, _candidate(sp, seg, local, r), r * r)
+    b = depth_bits(r)
+    q = jnp.clip(jnp.floor(sp["near"][seg] * (1 << b)), 0, (1 << b) - 1).astype(jnp.uint32)
+    key = (texel.astype(jnp.uint32) << b) | jnp.where(texel < r * r, q, 0)
+    key, prim = jax.lax.sort((key, seg), num_keys=1)
+    per_texel = jnp.zeros((r * r + 1,), jnp.int32).at[(key >> b).astype(jnp.int32)].add(1)
+    start = jnp.concatenate([jnp.zeros((1,), jnp.int32), jnp.cumsum(per_texel[:-1])])
+    return start, key, prim
+
+
+@functools.partial(jax.jit, static_argnames=("r", "capacity"))
+def build_grid(prims, lights, *, r: int, capacity: int) -> LightGrid:
+    """The light grids of all lights (``lights.vec`` = travel directions; directional only);
+    ``capacity`` >= every light's candidate count (``count_entries``)."""
+    axes, origin, cell = jax.vmap(lambda v: grid_frame(prims, v, r))(lights.vec)
+    start, key, prim = jax.lax.map(lambda f: _build_one(prims, f, r, capacity),
+                                   (axes, origin, cell))
+    return LightGrid(axes=axes, origin=origin, cell=cell, start=start, key=key, prim=prim)
+
+
+def _texel_of(grid, j, p, r):
+    """(texel id or -1 outside the grid, depth bin) of point p (3-tuple) in light j's grid."""
+    axes, origin, cell = grid.axes[j], grid.origin[j], grid.cell[j]
+    c = [(p[0] * axes[i, 0] + p[1] * axes[i, 1] + p[2] * axes[i, 2] - origin[i]) / cell[i]
+         for i in range(3)]
+    iu, iv = jnp.floor(c[0]).astype(jnp.int32), jnp.floor(c[1]).astype(jnp.int32)
+    inside = (iu >= 0) & (iu < r) & (iv >= 0) & (iv < r)
+    b = depth_bits(r)
+    qp = jnp.clip(jnp.floor(c[2] * (1 << b)), 0, (1 << b) - 1).astype(jnp.uint32)
+    return jnp.where(inside, iu * r + iv, -1), qp
+
+
+def shadow_kernel_of(grid, prims, ray_of, light_of, *, threshold=0.05):
+    """Lane-pool kernel (``pool.Kernel``) of the shadow rays ``ray_of(item) -> (origin [3],
+    unit dir [3], tmax, skip prim)`` towards directional light ``light_of(item)``, through
+    ``grid``. emit: ``trans``, ``tests`` [2] (0 node tests, cylinder tests): the any-hit walk's
+    outputs (``hairjax.traverse.anyhit``)."""
+    r = grid.resolution
+    cap = grid.key.shape[1]
+    b = depth_bits(r)
+    key, prim_of = grid.key.reshape(-1), grid.prim.reshape(-1)
+    low = jnp.uint32((1 << b) - 1)
+
+    def init(item):
+        i = jnp.maximum(item, 0)
+        o, d, tmax, skip = ray_of(i)
+        j = light_of(i)
+        texel, qp = _texel_of(grid, j, o, r)
+        t = jnp.maximum(texel, 0)
+        pos = j * cap + grid.start[j, t]
+        stop = jnp.where((item >= 0) & (texel >= 0), j * cap + grid.start[j, t + 1], pos)
+        return {"o": o, "d": d, "tmax": tmax, "skip": skip, "qp": qp, "pos": pos, "stop": stop,
+                "trans": jnp.float32(1.0), "tests": jnp.int32(0)}
+
+    def step(lane):
+        o, d = (lane["o"][0], lane["o"][1], lane["o"][2]), (lane["d"][0], lane["d"][1],
+                                                             lane["d"][2])
+        pos, stop, trans, tests = lane["pos"], lane["stop"], lane["trans"], lane["tests"]
+        for m in range(ENTRIES_PER_STEP):
+            e = jnp.minimum(pos + m, key.shape[0] - 1)
+            # an entry of a later depth bin, and all after it, lie behind the origin
+            stop = jnp.where((pos + m < stop) & ((key[e] & low) > lane["qp"]), pos + m, stop)
+            p = prim_of[e]
+            live = (pos + m < stop) & (trans >= threshold) & (p != lane["skip"])
+            hit, _ = prim_hit(prims, p, o, d, 0.0, lane["tmax"])
+            trans = jnp.where(live & hit, trans * prims.tau(p), trans)
+            tests = tests + live.astype(jnp.int32)
+        return {**lane, "pos": pos + ENTRIES_PER_STEP, "stop": stop, "trans": trans,
+                "tests": tests}
+
+    def done(lane):
+        return (lane["pos"] >= lane["stop"]) | (lane["trans"] < threshold)
+
+    def emit(lane):
+        return {"trans": lane["trans"], "tests": jnp.stack([jnp.int32(0), lane["tests"]])}
+
+    return init, step, done, emit
+
+
+AUTO_CANDIDATES = 20  # candidate texels per segment the automatic resolution allows
+
+
+def auto_resolution(prims, lights) -> int:
+    """Texels per axis when ``render.light_grid`` is 0: the finest power of two (16..1024) at
+    which the segments have at most ``AUTO_CANDIDATES`` candidate texels each on average, for
+    every light. Finer texels shorten a ray's list (the hair over one texel) but lengthen the
+    sort that builds the lists (the texels over one segment); on this project's scenes the
+    total is lowest where the texel is about a tenth of a segment's projected length (128 on
+    the default job and straight.hair, 256 on the curly and wavy grooms:
+    ``python -m hairjax.bench.shadow_walk``)."""
+    e = prims.p0.shape[0]
+    for r in (1024, 512, 256, 128, 64, 32):
+        if int(jnp.max(count_entries(prims, lights, r))) <= AUTO_CANDIDATES * e:
+            return r
+    return 16
