@@ -54,19 +54,30 @@ def test_bad_layouts_and_jobs_are_one_line_errors(capsys):
     assert "unknown job 'nope'" in capsys.readouterr().err
 
 
-# Compiles a trace pass and two walks (~20 s): the gate's equivalence itself is checked fast,
-# kernel against kernel, by tests/test_shadow_visits.py::test_counts_add_up_to_the_walks_own_counters.
+def test_shadow_walk_walk_names():
+    assert shadow_walk.parse_walks("bvh, ungated,grid,grid128") == [
+        ("bvh", None), ("ungated", None), ("grid", 0), ("grid128", 128)]
+    for bad in ("bvh,octree", "grid0", "grid4096", "bvh,bvh", ""):
+        with pytest.raises(ConfigError, match="--walks"):
+            shadow_walk.parse_walks(bad)
+
+
+# Compiles a trace pass, a grid build and three walks (~25 s): the walks' equivalence itself is
+# checked fast, kernel against kernel, by tests/test_shadow_visits.py and test_light_grid.py.
 @pytest.mark.slow
-def test_shadow_walk_job_runs_both_walks_with_the_same_transmittance():
+def test_shadow_walk_job_runs_every_walk_with_the_same_transmittance():
     from tests import tiny
 
     cfg = tiny.cfg(method="cone", rate=1)
-    row = shadow_walk.run_job("tiny", cfg, repeat=1, log=lambda m: None)
-    u, g = row["ungated"], row["gated"]
-    assert row["max_trans_diff"] == 0.0
-    assert u["rays"] == g["rays"] > 0
-    assert u["visits_per_ray"] == g["visits_per_ray"] > 0
+    row = shadow_walk.run_job("tiny", cfg, repeat=1, log=lambda m: None,
+                              walks=shadow_walk.parse_walks("bvh,ungated,grid32"))
+    g, u, grid = (row["walks"][k] for k in ("bvh", "ungated", "grid32"))
+    assert u["max_trans_diff"] == 0.0 and grid["max_trans_diff"] < 1e-6
+    assert u["rays"] == g["rays"] == grid["rays"] > 0
+    assert u["visits_per_ray"] == g["visits_per_ray"] > 0 == grid["visits_per_ray"]
     assert g["cylinder_tests_per_ray"] < u["cylinder_tests_per_ray"]
+    assert grid["resolution"] == 32 and grid["build"] > 0 and g["build"] == 0
     assert len(u["all"]) == len(g["all"]) == 1
-    assert "| tiny (20x20 cone 1x1) |" in shadow_walk.markdown(
-        {"command": "x", "commit": "c", "date": "d", "devices": 1, "repeat": 1, "rows": [row]})
+    md = shadow_walk.markdown({"command": "x", "commit": "c", "date": "d", "devices": 1,
+                               "repeat": 1, "rows": [row]})
+    assert "| tiny (20x20 cone 1x1) |" in md and "| grid32 (32x32, " in md

@@ -1,20 +1,24 @@
-"""The shadow-ray walk with and without the leaf AABB gate: visits, tests, pass seconds.
+"""The shadow-ray walks side by side: visits, cylinder tests, pass and build seconds.
 
-    python -m hairjax.bench.shadow_walk [--jobs default,straight_file,...] [--repeat 3]
-                                        [--md out.md] [--json out.json]
+    python -m hairjax.bench.shadow_walk [--walks ungated,bvh,grid] [--jobs default,...]
+                                        [--repeat 3] [--md out.md] [--json out.json]
 
-The any-hit walk of the transmittance pass (``traverse.anyhit``) tests a leaf's cylinder only
-when the shadow ray enters the leaf's AABB (``shadow_query(leaf_box=True)``, the renderer's);
-without the gate (``leaf_box=False``, the walk before it) every leaf the walk reaches is
-cylinder-tested and ends its walk step. Both walks give the same transmittance (the gate skips
-only cylinders the ray cannot hit inside their box; ``tests/test_shadow_visits.py``).
+The walks (``--walks``, comma-separated; every one gives the same hits):
+
+    bvh      the renderer's any-hit walk of the BVH (``traverse.anyhit``): a leaf's cylinder is
+             tested only when the ray enters the leaf's AABB
+    ungated  the same walk testing the cylinder of every leaf it reaches (``leaf_box=False``,
+             the walk before the gate; ``tests/test_shadow_visits.py``)
+    grid     the light grid (``traverse.light_grid``, ``render.shadow_rays = "grid"``) at its
+             automatic resolution; ``gridN``: at N texels per axis. Its build (once per render,
+             transmittance time in a render) is timed apart and added in the speedup.
 
 For each job the benchmark traces the render's fragments once (the config's trace pass, tile by
-tile, as the driver does), then runs the transmittance pass on them with either walk, spread
-over the host devices as the driver spreads it (one per core), alternating the two walks
---repeat times. It reports per shadow ray the node box tests (visits), cylinder tests and the
-lane pool's steps, the pass seconds (median, min-max; compilation excluded) and the largest
-transmittance difference between the walks. The jobs:
+tile, as the driver does), then runs the transmittance pass on them with each walk, spread over
+the host devices as the driver spreads it (one per core), alternating the walks --repeat times.
+It reports per shadow ray the node box tests (visits) and cylinder tests, the lane pool's steps,
+the pass seconds (median, min-max; compilation excluded), a grid's build, the speedup against
+the first walk listed, and the largest transmittance difference from it. The jobs:
 
     default          configs/default.toml (procedural straight, scale 0.1, 256x256, cone 2x2)
     straight_file    straight.hair (configs/scenes/straight_real.toml), the file's transparency
@@ -43,11 +47,14 @@ from hairjax.config import load_config
 from hairjax.errors import ConfigError, HairjaxError
 from hairjax.experiments.experiment import git_commit
 from hairjax.render import stages
+from hairjax.render.builds import prepare_grid
 from hairjax.render.driver import prepare
 from hairjax.render.fragments import Capacities
 from hairjax.render.passes import shadow_queue
 from hairjax.render.tiles import sample_ids, tile_order, tile_pixels, tile_samples
 from hairjax.traverse.anyhit import shadow_kernel_of
+from hairjax.traverse.light_grid import LightGrid
+from hairjax.traverse.light_grid import shadow_kernel_of as grid_kernel_of
 from hairjax.traverse.pool import run_pool
 
 JOBS = {
@@ -60,18 +67,41 @@ JOBS = {
 }
 
 
-def walk_pass(tree, prims, lights, frags, *, leaf_box, threshold, lanes, refill_every,
+def walk_pass(src, prims, lights, frags, *, leaf_box, threshold, lanes, refill_every,
               min_weight):
-    """The driver's transmittance stage (``stages.transmit``) with the walk's gate chosen:
-    (transmittance [cap], counts [4]: node box tests, cylinder tests, rays, pool steps)."""
+    """The driver's transmittance stage (``stages.transmit``) on ``src``, a BVH (its walk's gate
+    chosen by ``leaf_box``) or a ``LightGrid``: (transmittance [cap], counts [4]: node box
+    tests, cylinder tests, rays, pool steps)."""
     ok = stages.shadow_points(frags, min_weight)
-    ray_of, _, num, cap = shadow_queue(lights, frags.points, jnp.maximum(frags.frag_prim, 0), ok)
-    kern = shadow_kernel_of(tree, prims, ray_of, threshold=threshold, leaf_box=leaf_box)
+    ray_of, idx, num, cap = shadow_queue(lights, frags.points, jnp.maximum(frags.frag_prim, 0),
+                                         ok)
+    if isinstance(src, LightGrid):
+        kern = grid_kernel_of(src, prims, ray_of, lambda i: idx[i] % lights.count,
+                              threshold=threshold)
+    else:
+        kern = shadow_kernel_of(src, prims, ray_of, threshold=threshold, leaf_box=leaf_box)
     res, steps = run_pool(kern, num, cap, lanes=lanes, refill_every=refill_every)
     live = jnp.arange(cap) < num
     tests = jnp.sum(jnp.where(live[:, None], res["tests"], 0), axis=0)
     trans = jnp.where(live, res["trans"], 0.0)
     return trans, jnp.concatenate([tests, num[None], jnp.asarray(steps, jnp.int32)[None]])
+
+
+def parse_walks(text):
+    """``--walks`` -> [(name, grid resolution: None for a BVH walk, 0 for automatic)]."""
+    out = []
+    for name in (w.strip() for w in text.split(",")):
+        if name in ("bvh", "ungated"):
+            out.append((name, None))
+        elif name == "grid" or (name.startswith("grid") and name[4:].isdigit()
+                                and 1 <= int(name[4:]) <= 2048):
+            out.append((name, int(name[4:] or 0)))
+        else:
+            raise ConfigError(f"--walks: unknown walk {name!r} (bvh, ungated, grid or gridN "
+                              "with N in 1..2048)")
+    if not out or len({n for n, _ in out}) < len(out):
+        raise ConfigError(f"--walks {text!r}: give each walk once")
+    return out
 
 
 def spread_pass(fn, devices):
@@ -109,73 +139,82 @@ def trace_tiles(cfg, scene, devices):
     return tiles
 
 
-def run_job(name, cfg, repeat, log):
+def run_job(name, cfg, repeat, log, walks=(("ungated", None), ("bvh", None))):
     devices = jax.devices()
     scene = prepare(cfg)
     r, cap = cfg.render, Capacities.of(cfg)
     tiles = trace_tiles(cfg, scene, devices)
-    passes = {gate: spread_pass(functools.partial(
-        walk_pass, leaf_box=gate, threshold=r.shadow_threshold, lanes=cap.lanes,
-        refill_every=cap.refill_every, min_weight=r.shadow_min_weight), devices)
-        for gate in (False, True)}
-    args = (scene.tree, scene.prims, scene.lights)
+    args = (scene.prims, scene.lights)
     out = {}
-    for gate, fn in passes.items():  # compile (and check) once, outside the timings
-        res = [jax.block_until_ready(fn(*args, t)) for t in tiles]
-        out[gate] = {"trans": [np.asarray(a) for a, _ in res],
+    for walk, res_ in walks:  # build, compile (and check) once, outside the timings
+        src, built = scene.tree, {}
+        if res_ is not None:
+            src, built = prepare_grid(scene.prims, scene.lights, res_, r.memory_budget_mb)
+        fn = spread_pass(functools.partial(
+            walk_pass, leaf_box=walk != "ungated", threshold=r.shadow_threshold, lanes=cap.lanes,
+            refill_every=cap.refill_every, min_weight=r.shadow_min_weight), devices)
+        res = [jax.block_until_ready(fn(src, *args, t)) for t in tiles]
+        out[walk] = {"fn": fn, "src": src, "built": built,
+                     "trans": [np.asarray(a) for a, _ in res],
                      # [4] per device, concatenated by shard_map: summed over tiles and devices
                      "counts": np.sum([np.asarray(c, np.int64).reshape(-1, 4) for _, c in res],
                                       axis=(0, 1)), "seconds": []}
     for _ in range(repeat):
-        for gate, fn in passes.items():  # alternating, so that the machine's drift hits both
+        for w in out.values():  # alternating, so that the machine's drift hits every walk
             t0 = time.perf_counter()
             for t in tiles:
-                jax.block_until_ready(fn(*args, t))
-            out[gate]["seconds"].append(time.perf_counter() - t0)
-    diff = max(float(np.max(np.abs(a - b), initial=0.0))
-               for a, b in zip(out[False]["trans"], out[True]["trans"]))
+                jax.block_until_ready(w["fn"](w["src"], *args, t))
+            w["seconds"].append(time.perf_counter() - t0)
     row = {"job": name, "segments": scene.bvh["leaves"], "size": cfg.image.width,
-           "method": r.method, "rate": r.rate, "max_trans_diff": diff}
-    for gate, key in ((False, "ungated"), (True, "gated")):
-        c = out[gate]["counts"]
+           "method": r.method, "rate": r.rate, "walks": {}}
+    base = out[walks[0][0]]
+    for walk, w in out.items():
+        c, s = w["counts"], w["seconds"]
         rays = max(int(c[2]), 1)
-        s = out[gate]["seconds"]
-        row[key] = {"rays": int(c[2]), "visits_per_ray": c[0] / rays,
-                    "cylinder_tests_per_ray": c[1] / rays, "pool_steps": int(c[3]),
-                    "seconds": statistics.median(s), "min": min(s), "max": max(s), "all": s}
-    row["speedup"] = row["ungated"]["seconds"] / max(row["gated"]["seconds"], 1e-9)
-    log(f"# {name}: {row['ungated']['seconds']:.2f} s -> {row['gated']['seconds']:.2f} s "
-        f"({row['speedup']:.2f}x), max |dT| {diff:g}")
+        build = w["built"].get("build", 0.0)
+        row["walks"][walk] = {
+            "rays": int(c[2]), "visits_per_ray": c[0] / rays, "cylinder_tests_per_ray": c[1] / rays,
+            "pool_steps": int(c[3]), "seconds": statistics.median(s), "min": min(s),
+            "max": max(s), "all": s, "build": build,
+            "resolution": w["built"].get("resolution"),
+            "mib": w["src"].nbytes() / 2**20 if w["built"] else 0.0,
+            "speedup": statistics.median(base["seconds"]) / max(statistics.median(s) + build,
+                                                                1e-9),
+            "max_trans_diff": max(float(np.max(np.abs(a - b), initial=0.0))
+                                  for a, b in zip(base["trans"], w["trans"]))}
+        log(f"# {name} {walk}: {row['walks'][walk]['seconds']:.2f} s + build {build:.2f} s, "
+            f"{row['walks'][walk]['speedup']:.2f}x, max |dT| "
+            f"{row['walks'][walk]['max_trans_diff']:g}")
     return row
 
 
 def markdown(result) -> str:
     lines = [
-        "# The shadow-ray walk with and without the leaf AABB gate",
+        "# The shadow-ray walks side by side",
         "",
         (f"`{result['command']}` at {result['commit']}, {result['date']}, "
-        f"{result['devices']} host device(s). Per job: the transmittance pass on the render's "
-        "own fragments with each walk, medians (min-max) of "
-        f"{result['repeat']} alternating runs, compilation excluded. Visits: node box tests "
-        "per shadow ray; steps: the lane pool's (each advances every lane by up to 4 node "
-        "visits, a leaf's cylinder test ending one). Written by "
-        "`python -m hairjax.bench.shadow_walk` (its docstring says how)."),
+         f"{result['devices']} host device(s). Per job: the transmittance pass on the render's "
+         f"own fragments with each walk, medians (min-max) of {result['repeat']} alternating "
+         "runs, compilation excluded. Visits: node box tests per shadow ray; steps: the lane "
+         "pool's. A grid's build (once per render) is timed apart and included in its speedup "
+         "over the first walk of its job. Written by `python -m hairjax.bench.shadow_walk` (its "
+         "docstring says how)."),
         "",
-        ("| job | segments | shadow rays | visits / ray | cylinder tests / ray (before -> "
-        "after) | pool steps (before -> after) | pass seconds before | pass seconds after | "
-        "speedup | max transmittance difference |"),
-        "|---|---:|---:|---:|---|---|---:|---:|---:|---:|",
+        ("| job | segments | walk | shadow rays | visits / ray | cylinder tests / ray | "
+         "pool steps | pass seconds | build seconds | speedup | max transmittance difference |"),
+        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for row in result["rows"]:
-        u, g = row["ungated"], row["gated"]
-        lines.append(
-            f"| {row['job']} ({row['size']}x{row['size']} {row['method']} "
-            f"{row['rate']}x{row['rate']}) | {row['segments']:,} | {g['rays']:,} | "
-            f"{g['visits_per_ray']:.1f} | {u['cylinder_tests_per_ray']:.1f} -> "
-            f"{g['cylinder_tests_per_ray']:.1f} | {u['pool_steps']:,} -> {g['pool_steps']:,} | "
-            f"{u['seconds']:.2f} ({u['min']:.2f}-{u['max']:.2f}) | "
-            f"{g['seconds']:.2f} ({g['min']:.2f}-{g['max']:.2f}) | {row['speedup']:.2f}x | "
-            f"{row['max_trans_diff']:g} |")
+        for walk, w in row["walks"].items():
+            label = walk if w["resolution"] is None else \
+                f"{walk} ({w['resolution']}x{w['resolution']}, {w['mib']:.0f} MiB)"
+            build = f"{w['build']:.2f}" if w["resolution"] is not None else "-"
+            lines.append(
+                f"| {row['job']} ({row['size']}x{row['size']} {row['method']} "
+                f"{row['rate']}x{row['rate']}) | {row['segments']:,} | {label} | {w['rays']:,} | "
+                f"{w['visits_per_ray']:.1f} | {w['cylinder_tests_per_ray']:.1f} | "
+                f"{w['pool_steps']:,} | {w['seconds']:.2f} ({w['min']:.2f}-{w['max']:.2f}) | "
+                f"{build} | {w['speedup']:.2f}x | {w['max_trans_diff']:g} |")
     return "\n".join(lines) + "\n"
 
 
@@ -183,6 +222,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--jobs", default=",".join(JOBS), help=f"comma-separated, of {', '.join(JOBS)}")
     ap.add_argument("--size", type=int, default=256, help="straight.hair jobs: width = height")
+    ap.add_argument("--walks", default="bvh,grid",
+                    help="comma-separated, of bvh, ungated, grid, gridN (the first is the base)")
     ap.add_argument("--repeat", type=int, default=3, help="timed runs of each walk, alternating")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="config override for every job, e.g. image.width=128")
@@ -194,6 +235,7 @@ def main(argv=None) -> int:
         print(msg, file=sys.stderr, flush=True)
 
     try:
+        walks = parse_walks(args.walks)
         names = [j.strip() for j in args.jobs.split(",") if j.strip()]
         bad = [j for j in names if j not in JOBS]
         if bad or not names:
@@ -212,7 +254,7 @@ def main(argv=None) -> int:
     rows = []
     for name, cfg in cfgs:
         try:
-            rows.append(run_job(name, cfg, args.repeat, log))
+            rows.append(run_job(name, cfg, args.repeat, log, walks))
         except HairjaxError as e:  # e.g. straight.hair not found: the other jobs still run
             log(f"# {name}: skipped: {e}")
     commit = git_commit()
