@@ -42,11 +42,12 @@ def shifted(prims, offset):
 
 
 @functools.cache
-def grid(r=RES, offset=(0.0, 0.0, 0.0)):
+def grid(r=RES, offset=(0.0, 0.0, 0.0), packed=None):
     _, prims, *_ = scene()
     prims = shifted(prims, offset)
     n = int(jnp.max(lg.count_entries(prims, lights(), r)))
-    return prims, lg.build_grid(prims, lights(), r=r, capacity=lg.grid_capacity(n))
+    return prims, lg.build_grid(prims, lights(), r=r, capacity=lg.grid_capacity(n),
+                                packed=packed)
 
 
 def _point_box(p, lo, hi):
@@ -73,23 +74,27 @@ def _segment_box_distance(a, b, lo, hi):
     return np.where(t0 <= t1, 0.0, best)
 
 
-@pytest.mark.parametrize("offset", [(0.0, 0.0, 0.0), (1.0e4, -2.0e4, 3.0e4)])
-def test_lists_hold_every_segment_whose_shadow_meets_the_texel(offset):
-    prims, g = grid(RES, offset)
+@pytest.mark.parametrize(("offset", "packed"), [((0.0, 0.0, 0.0), None),
+                                               ((0.0, 0.0, 0.0), False),
+                                               ((1.0e4, -2.0e4, 3.0e4), None)])
+def test_lists_hold_every_segment_whose_shadow_meets_the_texel(offset, packed):
+    """Both sorts: (texel, depth rank) keys alone (``packs``: 300 segments fit) and (texel,
+    depth bin) keys with the segment as payload."""
+    assert lg.packs(RES, E)
+    prims, g = grid(RES, offset, packed)
     # the float32 segments the grid was built from, in float64
     p0, p1, rad = (np.asarray(a, np.float64) for a in (prims.p0, prims.p1, prims.radius))
     scale = np.abs(np.concatenate([p0, p1])).max()
     rho = rad * (1 + 1e-4) + lg.COORD_MARGIN * scale
     iu, iv = np.meshgrid(np.arange(RES), np.arange(RES), indexing="ij")
     cells = np.stack([iu.ravel(), iv.ravel()], 1).astype(np.float64)  # texel t = iu * R + iv
-    b = lg.depth_bits(RES)
     for j in range(len(TRAVELS)):
         axes = np.asarray(g.axes[j], np.float64)
         origin = np.asarray(g.origin[j], np.float64)
         cell = np.asarray(g.cell[j], np.float64)
         start = np.asarray(g.start[j])
-        key, prim = np.asarray(g.key[j]), np.asarray(g.prim[j])
-        assert start[-1] == (key < np.uint32((RES * RES) << b)).sum()
+        prim, near_e = np.asarray(g.prim[j]), np.asarray(g.near[j])
+        assert np.isfinite(near_e[: start[-1]]).all() and np.isinf(near_e[start[-1]:]).all()
         a = (p0 @ axes.T - origin) / cell  # [E, 3] texel units, depth in extents
         z = (p1 @ axes.T - origin) / cell
         du = cell[:2]  # distances in world units: the texels need not be square
@@ -105,15 +110,12 @@ def test_lists_hold_every_segment_whose_shadow_meets_the_texel(offset):
             # and not much more: the rho-square's corners and one texel of slope
             assert (dist[mine] <= np.sqrt(2.0) * rho[e] + diag * 1.01).all(), (j, e)
             listed += len(mine)
-            # the key's depth bin is at or in front of the capsule's nearest depth
+            # an entry's depth is at or in front of its capsule's nearest depth
             near = min(a[e, 2], z[e, 2]) - rad[e] / cell[2]
-            bins = (key[: start[-1]][prim[: start[-1]] == e] & np.uint32((1 << b) - 1))
-            assert (bins.astype(np.float64) / (1 << b) <= near + 1e-6).all()
+            assert (near_e[: start[-1]][prim[: start[-1]] == e] <= near + 1e-6).all()
         assert listed == start[-1]
-        # within each texel, front to back by depth bin
-        for t in range(RES * RES):
-            seg = key[start[t]:start[t + 1]]
-            assert ((seg >> b) == t).all() and (np.diff(seg.astype(np.int64)) >= 0).all()
+        for t in range(RES * RES):  # within each texel, front to back
+            assert (np.diff(near_e[start[t]:start[t + 1]]) >= 0).all()
 
 
 def _rays(n=256, seed=7):
@@ -134,10 +136,10 @@ def _rays(n=256, seed=7):
 
 
 @functools.cache
-def _walks(threshold, offset=(0.0, 0.0, 0.0)):
+def _walks(threshold, offset=(0.0, 0.0, 0.0), packed=None):
     """(grid, BVH) transmittance [NL, n] of ``_rays`` towards each light."""
     trees, _, _, _, _ = scene()
-    prims, g = grid(64, offset)
+    prims, g = grid(64, offset, packed)
     o, skip = _rays()
     o = o + np.asarray(offset, np.float32)
     n = o.shape[0]
@@ -185,6 +187,9 @@ def test_transmittance_is_the_bvh_walks_and_the_oracles():
         lit += (got == 1).sum()
         shadowed += (got < 0.5).sum()
     assert lit > 20 and shadowed > 20  # rays that reach the light and rays well in shadow
+    # the depth-bin sort stops on its bins' front edges: the same hits
+    for (got, _, _), (other, _, _) in zip(_walks(0.0), _walks(0.0, packed=False)):
+        np.testing.assert_array_equal(other, got)
 
 
 def test_threshold_stop_and_a_scene_far_from_the_origin():
@@ -204,11 +209,22 @@ def test_threshold_stop_and_a_scene_far_from_the_origin():
 
 def test_auto_resolution_is_the_finest_within_the_candidate_budget():
     _, prims, *_ = scene()
-    r = lg.auto_resolution(prims, lights())
-    count = lambda r: int(jnp.max(lg.count_entries(prims, lights(), r)))
-    assert r in (16, 32, 64, 128, 256, 512, 1024)
-    assert r == 16 or count(r) <= lg.AUTO_CANDIDATES * E
-    assert r == 1024 or count(2 * r) > lg.AUTO_CANDIDATES * E
+    counts = np.asarray(lg.count_entries_at(prims, lights(), jnp.asarray(lg.RESOLUTIONS)))
+    for k, res in enumerate(lg.RESOLUTIONS):  # the one pass is the per-resolution count's
+        np.testing.assert_array_equal(counts[k], lg.count_entries(prims, lights(), res))
+    r = lg.auto_resolution(counts, E)
+    k = lg.RESOLUTIONS.index(r)
+    assert 0 < k < len(lg.RESOLUTIONS) - 1  # the choice is at neither end here
+    assert counts[k].max() <= lg.AUTO_CANDIDATES * E < counts[k + 1].max()
+    assert lg.auto_resolution(counts * 0, E) == 1024
+    assert lg.auto_resolution(counts * 0 + 10**9, E) == 16
+    # keys that do not pack (texel, rank) into 32 bits sort with a payload, ~6x the cost per
+    # entry: half the candidates are allowed there
+    big = 1 << 22
+    assert lg.packs(16, big) and not lg.packs(32, big)
+    n = len(lg.RESOLUTIONS)
+    assert lg.auto_resolution(np.full((n, 2), 15 * big), big) == 16
+    assert lg.auto_resolution(np.full((n, 2), 10 * big), big) == 1024
 
 
 def test_grid_render_is_the_bvh_render_and_errors():
@@ -220,7 +236,9 @@ def test_grid_render_is_the_bvh_render_and_errors():
     np.testing.assert_allclose(got.image, bvh.image, rtol=0, atol=1e-6)
     assert got.counters["shadow_node_tests"] == 0 < bvh.counters["shadow_node_tests"]
     assert got.counters["shadow_rays"] == bvh.counters["shadow_rays"]
-    assert got.shadow_volume["resolution"] == lg.auto_resolution(scene_.prims, scene_.lights)
+    counts = lg.count_entries_at(scene_.prims, scene_.lights, jnp.asarray(lg.RESOLUTIONS))
+    assert got.shadow_volume["resolution"] == lg.auto_resolution(
+        np.asarray(counts), scene_.prims.p0.shape[0])
     assert got.shadow_volume["bytes"] > 0 and bvh.shadow_volume["bytes"] == 0
     from hairjax.config import config_from_dict
 

@@ -9,9 +9,16 @@ import time
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from hairjax.errors import ConfigError
-from hairjax.traverse.light_grid import auto_resolution, build_grid, count_entries, grid_capacity
+from hairjax.traverse.light_grid import (
+    RESOLUTIONS,
+    auto_resolution,
+    build_grid,
+    count_entries_at,
+    grid_capacity,
+)
 
 _BUILDS: dict = {}
 _MAX_BUILDS = 4
@@ -36,17 +43,21 @@ def run_build(fn, args, **static):
 
 def prepare_grid(prims, lights, r: int, budget_mb: int):
     """(LightGrid, {"compile": s, "build": s, "resolution": R}) of one render. ``r`` 0: chosen
-    by ``light_grid.auto_resolution``. The entry count is read first (one small pass, build
+    by ``light_grid.auto_resolution``. The entry counts are read first (one small pass, build
     time like the choice of R) to size the arrays, which must fit ``budget_mb`` (MiB)."""
+    rs = RESOLUTIONS if r == 0 else (r,)
+    counts, t_count = run_build(count_entries_at, (prims, lights, jnp.asarray(rs, jnp.int32)))
     t0 = time.perf_counter()
-    r = r or auto_resolution(prims, lights)
-    n = int(jnp.max(count_entries(prims, lights, r)))
+    counts = np.asarray(counts)
+    r = r or auto_resolution(counts, prims.p0.shape[0])
+    n = int(counts[rs.index(r)].max())
     capacity = grid_capacity(n)
     need = lights.count * (8 * capacity + 4 * (r * r + 1)) / 2**20
     if need > budget_mb:
         raise ConfigError(f"render.light_grid: a {r} x {r} light grid needs {need:.0f} MiB "
-                            f"({n:,} entries per light), over render.memory_budget_mb = "
-                            f"{budget_mb}; set a smaller render.light_grid")
-    t_count = time.perf_counter() - t0
+                          f"({n:,} entries per light), over render.memory_budget_mb = "
+                          f"{budget_mb}; set a smaller render.light_grid")
+    t_pick = time.perf_counter() - t0
     grid, times = run_build(build_grid, (prims, lights), r=r, capacity=capacity)
-    return grid, {**times, "build": times["build"] + t_count, "resolution": r}
+    return grid, {"compile": times["compile"] + t_count["compile"],
+                  "build": times["build"] + t_count["build"] + t_pick, "resolution": r}

@@ -17,15 +17,14 @@ cylinder test itself is ``prims.prim_hit``, the BVH walk's, with the same exclud
 segment.
 
 Front to back. A texel's entries are sorted by the nearest depth (along the light's travel) of
-their capsule, quantised down to one of 2^b bins of the grid's depth extent: a ray from depth
-w meets only hair in front of it, so it stops at the first entry of a bin past w's (those and
-all after them lie wholly behind it). It also stops once its transmittance falls below the
+their capsule: a ray from depth w meets only hair in front of it, so it stops at the first
+entry whose nearest depth lies past w (it and all after it lie wholly behind the origin). It also stops once its transmittance falls below the
 threshold, as the BVH walk does; the two see the hits in different orders, so where either
 stops the results may differ (both below the threshold), and elsewhere only by the order of
 one float product (tests/test_light_grid.py).
 
-One sort of (key, segment) pairs builds the lists; the count of entries is read first on the
-host to size it (``grid_capacity``). Shapes: E segments, NL lights, R texels per axis, C entry
+One sort of 32-bit keys builds the lists (``_build_one``); the count of entries is read first
+on the host to size it (``grid_capacity``). Shapes: E segments, NL lights, R texels per axis, C entry
 slots per light.
 """
 
@@ -47,7 +46,7 @@ COORD_MARGIN = 1e-6  # x the largest coordinate: above the projections' rounding
 
 @functools.partial(
     jax.tree_util.register_dataclass,
-    data_fields=["axes", "origin", "cell", "start", "key", "prim"],
+    data_fields=["axes", "origin", "cell", "start", "prim", "near"],
     meta_fields=[],
 )
 @dataclasses.dataclass(frozen=True)
@@ -58,8 +57,9 @@ class LightGrid:
     origin: jax.Array  # [NL, 3] (u, v) of the grid's corner, w of the front plane
     cell: jax.Array  # [NL, 3] (du, dv) texel size, and the depth extent along w
     start: jax.Array  # [NL, R R + 1] int32 first entry of each texel (CSR offsets)
-    key: jax.Array  # [NL, C] uint32 (texel << b) | near-depth bin, sorted; unused slots last
-    prim: jax.Array  # [NL, C] int32 the entry's segment
+    prim: jax.Array  # [NL, C] int32 the entry's segment, by texel, front to back; unused last
+    near: jax.Array  # [NL, C] float32 at or in front of its capsule's nearest depth (in depth
+    #                  extents from the front plane), +inf unused
 
     @property
     def resolution(self) -> int:
@@ -154,6 +154,12 @@ def _count(prims, lights, r):
 count_entries = jax.jit(_count)  # r traced: one compile serves every resolution
 
 
+@jax.jit
+def count_entries_at(prims, lights, rs):
+    """[len(rs), NL] int32: ``count_entries`` at each resolution of ``rs`` [K], in one pass."""
+    return jax.vmap(lambda r: _count(prims, lights, r))(rs)
+
+
 def grid_capacity(n: int) -> int:
     """Slots for ``n`` entries: n rounded up to 1/8 of its power of two (a few compiled sizes,
     at most 12.5% unused)."""
@@ -173,41 +179,68 @@ def expand(count, capacity):
     return seg, slot - (ends[seg] - count[seg]), slot < ends[-1]
 
 
-def _build_one(prims, frame, r, capacity):
-    """One light's (start [R R + 1], key [C], prim [C])."""
+def packs(r: int, e: int) -> bool:
+    """Whether (texel, depth rank) keys of ``r`` x ``r`` texels and ``e`` segments fit 32 bits:
+    (r * r + 1) * e <= 2^32 (the sentinel texel r * r included)."""
+    return (r * r + 1) * e <= 1 << 32
+
+
+def _build_one(prims, frame, r, capacity, packed):
+    """One light's (start [R R + 1], prim [C], near [C]): the candidates sorted by texel, then
+    front to back by their capsule's nearest depth.
+
+    ``packed`` (``packs``): each segment's rank in depth order (one sort of the E segments) goes
+    into the key beside its texel, key = texel * E + rank, so one sort of the keys alone orders
+    the entries exactly and the key gives the segment back: on this CPU, XLA sorts one uint32
+    array ~6x faster than one that carries a payload. Else the key is (texel, depth bin) and the
+    segment rides along as the sort's payload; an entry's depth is then its bin's front edge."""
     axes, origin, cell = frame
     sp = _spans(prims, axes, origin, cell, r)
     seg, local, used = expand(sp["nk"] * sp["nm"], capacity)
     texel = jnp.where(used, _candidate(sp, seg, local, r), r * r)
-    b = depth_bits(r)
-    q = jnp.clip(jnp.floor(sp["near"][seg] * (1 << b)), 0, (1 << b) - 1).astype(jnp.uint32)
-    key = (texel.astype(jnp.uint32) << b) | jnp.where(texel < r * r, q, 0)
-    key, prim = jax.lax.sort((key, seg), num_keys=1)
-    per_texel = jnp.zeros((r * r + 1,), jnp.int32).at[(key >> b).astype(jnp.int32)].add(1)
+    e = sp["near"].shape[0]
+    if packed:
+        order = jnp.argsort(sp["near"]).astype(jnp.int32)  # [E] rank -> segment
+        rank = jnp.zeros((e,), jnp.int32).at[order].set(jnp.arange(e, dtype=jnp.int32))
+        key = jax.lax.sort(texel.astype(jnp.uint32) * jnp.uint32(e) + rank[seg].astype(
+            jnp.uint32))
+        texel = (key // jnp.uint32(e)).astype(jnp.int32)
+        prim = order[(key % jnp.uint32(e)).astype(jnp.int32)]
+        near = sp["near"][prim]
+    else:
+        b = depth_bits(r)
+        q = jnp.clip(jnp.floor(sp["near"][seg] * (1 << b)), 0, (1 << b) - 1).astype(jnp.uint32)
+        key, prim = jax.lax.sort(((texel.astype(jnp.uint32) << b) | q, seg), num_keys=1)
+        texel = (key >> b).astype(jnp.int32)
+        near = (key & jnp.uint32((1 << b) - 1)).astype(jnp.float32) / (1 << b)
+    per_texel = jnp.zeros((r * r + 1,), jnp.int32).at[texel].add(1)
     start = jnp.concatenate([jnp.zeros((1,), jnp.int32), jnp.cumsum(per_texel[:-1])])
-    return start, key, prim
+    real = texel < r * r
+    return start, jnp.where(real, prim, 0), jnp.where(real, near, jnp.inf)
 
 
-@functools.partial(jax.jit, static_argnames=("r", "capacity"))
-def build_grid(prims, lights, *, r: int, capacity: int) -> LightGrid:
+@functools.partial(jax.jit, static_argnames=("r", "capacity", "packed"))
+def build_grid(prims, lights, *, r: int, capacity: int, packed: bool | None = None) -> LightGrid:
     """The light grids of all lights (``lights.vec`` = travel directions; directional only);
-    ``capacity`` >= every light's candidate count (``count_entries``)."""
+    ``capacity`` >= every light's candidate count (``count_entries``); ``packed`` None: where
+    the keys fit (``packs``)."""
+    if packed is None:
+        packed = packs(r, prims.p0.shape[0])
     axes, origin, cell = jax.vmap(lambda v: grid_frame(prims, v, r))(lights.vec)
-    start, key, prim = jax.lax.map(lambda f: _build_one(prims, f, r, capacity),
-                                   (axes, origin, cell))
-    return LightGrid(axes=axes, origin=origin, cell=cell, start=start, key=key, prim=prim)
+    start, prim, near = jax.lax.map(lambda f: _build_one(prims, f, r, capacity, packed),
+                                    (axes, origin, cell))
+    return LightGrid(axes=axes, origin=origin, cell=cell, start=start, prim=prim, near=near)
 
 
 def _texel_of(grid, j, p, r):
-    """(texel id or -1 outside the grid, depth bin) of point p (3-tuple) in light j's grid."""
+    """(texel id or -1 outside the grid, depth in extents) of point p (3-tuple) in light j's
+    grid."""
     axes, origin, cell = grid.axes[j], grid.origin[j], grid.cell[j]
     c = [(p[0] * axes[i, 0] + p[1] * axes[i, 1] + p[2] * axes[i, 2] - origin[i]) / cell[i]
          for i in range(3)]
     iu, iv = jnp.floor(c[0]).astype(jnp.int32), jnp.floor(c[1]).astype(jnp.int32)
     inside = (iu >= 0) & (iu < r) & (iv >= 0) & (iv < r)
-    b = depth_bits(r)
-    qp = jnp.clip(jnp.floor(c[2] * (1 << b)), 0, (1 << b) - 1).astype(jnp.uint32)
-    return jnp.where(inside, iu * r + iv, -1), qp
+    return jnp.where(inside, iu * r + iv, -1), c[2]
 
 
 def shadow_kernel_of(grid, prims, ray_of, light_of, *, threshold=0.05):
@@ -216,20 +249,18 @@ def shadow_kernel_of(grid, prims, ray_of, light_of, *, threshold=0.05):
     ``grid``. emit: ``trans``, ``tests`` [2] (0 node tests, cylinder tests): the any-hit walk's
     outputs (``hairjax.traverse.anyhit``)."""
     r = grid.resolution
-    cap = grid.key.shape[1]
-    b = depth_bits(r)
-    key, prim_of = grid.key.reshape(-1), grid.prim.reshape(-1)
-    low = jnp.uint32((1 << b) - 1)
+    cap = grid.prim.shape[1]
+    prim_of, near_of = grid.prim.reshape(-1), grid.near.reshape(-1)
 
     def init(item):
         i = jnp.maximum(item, 0)
         o, d, tmax, skip = ray_of(i)
         j = light_of(i)
-        texel, qp = _texel_of(grid, j, o, r)
+        texel, w = _texel_of(grid, j, o, r)
         t = jnp.maximum(texel, 0)
         pos = j * cap + grid.start[j, t]
         stop = jnp.where((item >= 0) & (texel >= 0), j * cap + grid.start[j, t + 1], pos)
-        return {"o": o, "d": d, "tmax": tmax, "skip": skip, "qp": qp, "pos": pos, "stop": stop,
+        return {"o": o, "d": d, "tmax": tmax, "skip": skip, "w": w, "pos": pos, "stop": stop,
                 "trans": jnp.float32(1.0), "tests": jnp.int32(0)}
 
     def step(lane):
@@ -237,9 +268,9 @@ def shadow_kernel_of(grid, prims, ray_of, light_of, *, threshold=0.05):
                                                              lane["d"][2])
         pos, stop, trans, tests = lane["pos"], lane["stop"], lane["trans"], lane["tests"]
         for m in range(ENTRIES_PER_STEP):
-            e = jnp.minimum(pos + m, key.shape[0] - 1)
-            # an entry of a later depth bin, and all after it, lie behind the origin
-            stop = jnp.where((pos + m < stop) & ((key[e] & low) > lane["qp"]), pos + m, stop)
+            e = jnp.minimum(pos + m, prim_of.shape[0] - 1)
+            # an entry wholly behind the origin, and all after it, cannot be hit
+            stop = jnp.where((pos + m < stop) & (near_of[e] > lane["w"]), pos + m, stop)
             p = prim_of[e]
             live = (pos + m < stop) & (trans >= threshold) & (p != lane["skip"])
             hit, _ = prim_hit(prims, p, o, d, 0.0, lane["tmax"])
@@ -258,18 +289,15 @@ def shadow_kernel_of(grid, prims, ray_of, light_of, *, threshold=0.05):
 
 
 AUTO_CANDIDATES = 20  # candidate texels per segment the automatic resolution allows
+RESOLUTIONS = (16, 32, 64, 128, 256, 512, 1024)  # the automatic resolution's choices
 
 
-def auto_resolution(prims, lights) -> int:
-    """Texels per axis when ``render.light_grid`` is 0: the finest power of two (16..1024) at
-    which the segments have at most ``AUTO_CANDIDATES`` candidate texels each on average, for
-    every light. Finer texels shorten a ray's list (the hair over one texel) but lengthen the
-    sort that builds the lists (the texels over one segment); on this project's scenes the
-    total is lowest where the texel is about a tenth of a segment's projected length (128 on
-    the default job and straight.hair, 256 on the curly and wavy grooms:
-    ``python -m hairjax.bench.shadow_walk``)."""
-    e = prims.p0.shape[0]
-    for r in (1024, 512, 256, 128, 64, 32):
-        if int(jnp.max(count_entries(prims, lights, r))) <= AUTO_CANDIDATES * e:
-            return r
-    return 16
+def auto_resolution(counts, e: int) -> int:
+    """Texels per axis when ``render.light_grid`` is 0, from ``count_entries_at(RESOLUTIONS)``
+    ([len(RESOLUTIONS), NL]) for ``e`` segments: the finest at which the segments have at most
+    ``AUTO_CANDIDATES`` candidate texels each on average, for every light. Finer texels shorten
+    a ray's list (the hair over one texel) but lengthen the sort that builds the lists (the
+    texels over one segment)."""
+    ok = [r for r, c in zip(RESOLUTIONS, counts)
+          if int(max(c)) <= AUTO_CANDIDATES // (1 if packs(r, e) else 2) * e]
+    return ok[-1] if ok else RESOLUTIONS[0]
