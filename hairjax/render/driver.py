@@ -121,13 +121,14 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
     cap = Capacities.of(cfg)
     transmit = functools.partial(stages.transmit, threshold=r.shadow_threshold, lanes=cap.lanes,
                                  refill_every=cap.refill_every, min_weight=r.shadow_min_weight)
-    # The transmittance pass's first input: the BVH for shadow rays, or the shadow maps, built
-    # here once per render (not per tile); their build counts as transmittance time.
+    # The transmittance pass's first input: the BVH for shadow rays, or a light grid for them,
+    # or the shadow maps, built here once per render (not per tile); their build counts as
+    # transmittance time.
     shadow_src, vol_times = scene.tree, {"compile": 0.0, "build": 0.0}
     if r.shadows == "volume":
         transmit = stages.volume_transmit
         shadow_src, vol_times = prepare_volumes(scene.prims, scene.lights, r.shadow_grid)
-    elif r.shadows == "rays" and r.shadow_rays == "grid":  # shadows = "rays" through a light grid: the same hits
+    elif r.shadows == "rays" and r.shadow_rays == "grid":  # the same hits, found by a grid
         shadow_src, vol_times = prepare_grid(scene.prims, scene.lights, r.light_grid,
                                              r.memory_budget_mb)
     elif r.shadows == "avsm":
@@ -203,7 +204,8 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
         total_rays_per_second=(samples + int(shadow_tests[2]))
         / max(clock.times["trace"] + clock.times["transmittance"], 1e-9),
         tiles=len(starts),
-        shadow_volume={**vol_times, "bytes": 0 if shadow_src is scene.tree else shadow_src.nbytes()},
+        shadow_volume={**vol_times,
+                       "bytes": 0 if shadow_src is scene.tree else shadow_src.nbytes()},
         devices=len(devices),
         tile_pixels=per_tile,
         tile_samples=capacity,

@@ -11,14 +11,18 @@ leaf's cylinder (tests/test_shadow_visits.py). What it changes is the step: a st
 the first leaf it enters, and 53% of the leaves a shadow ray reaches are boxes it misses
 (default scene, ``python -m hairjax.bench.shadow_visits``), so without the gate those leaves
 ended steps for a cylinder test that could not hit. It cuts the cylinder tests per shadow
-ray to 0.41-0.75x and the pool's steps by 8-15%; the transmittance pass runs at 0.90-1.15x the
-ungated walk's speed over five jobs, transmittance bit-identical
-(``python -m hairjax.bench.shadow_walk``, experiments/results/bench/shadow_walk.md). A
+ray to 0.41-0.75x and the pool's steps by 8-15%; the transmittance pass runs at 1.00-1.11x the
+ungated walk's speed over five jobs, transmittance bit-identical (``python -m
+hairjax.bench.shadow_walk --walks bvh,ungated,grid``, experiments/results/bench/shadow_walk.md). A
 hybrid tree's OBB leaves are gated by their world AABB, not their OBB: the OBB test (a frame
 built, the ray transformed) cost the hybrid's transmittance pass 1.5x on opaque straight.hair,
 cone 2x2 at 128x128. So the walk, and its result, are the same for an AABB and a hybrid tree
 of the same topology (tests/test_traverse.py); the hybrid's OBBs serve the closest-k walks,
 where a leaf box compares its entry with the cut-off.
+
+Most of a shadow ray's visits are boxes on its way out of the hair, which no order of the walk
+skips; for directional lights ``hairjax.traverse.light_grid`` finds the same hits with no walk,
+2.0-2.6x faster over the same five jobs (the same benchmark).
 
 Only ~14% of a shadow ray's visits are leaves (default scene), so a step makes up to
 ``NODES_PER_STEP`` visits before its one cylinder test: on the default scene's 1.2M shadow rays

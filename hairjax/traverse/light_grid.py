@@ -4,9 +4,13 @@ Every shadow ray to a directional light travels along the same direction, so the
 meet is fixed by where it starts on the light's plane. Per light, a grid of R x R texels on
 that plane lists, in each texel, every segment whose shadow could fall on it (the light buffer
 of Haines and Greenberg 1986, orthographic). A shadow ray then tests the cylinders of its
-origin's texel, and no box. A BVH walk reaches the same cylinders through ~115 node boxes per
-ray on the default job (``python -m hairjax.bench.shadow_visits``), and most of those boxes are
-crossed by rays that reach the light, so no order of the walk can skip them.
+origin's texel, and no box. A BVH walk reaches the same cylinders through 115 node boxes per
+ray on the default job (78-171 on four other jobs), and most of those boxes are crossed by rays
+that reach the light, so no order of the walk can skip them. The transmittance pass, build
+included, runs 1.97x faster on the default job and 2.0-2.6x on straight.hair (file
+transparency and opaque) and the curly and wavy grooms, with the same transmittance to the
+last bit on all five (``python -m hairjax.bench.shadow_walk --walks bvh,ungated,grid``,
+experiments/results/bench/shadow_walk.md).
 
 The list is conservative, so the hits are the BVH walk's: a segment's capped cylinder lies in
 its capsule (the segment swept by a ball of its radius), whose shadow lies in the projected
@@ -18,14 +22,14 @@ segment.
 
 Front to back. A texel's entries are sorted by the nearest depth (along the light's travel) of
 their capsule: a ray from depth w meets only hair in front of it, so it stops at the first
-entry whose nearest depth lies past w (it and all after it lie wholly behind the origin). It also stops once its transmittance falls below the
-threshold, as the BVH walk does; the two see the hits in different orders, so where either
-stops the results may differ (both below the threshold), and elsewhere only by the order of
-one float product (tests/test_light_grid.py).
+entry whose nearest depth lies past w (it and all after it lie wholly behind the origin). It
+also stops once its transmittance falls below the threshold, as the BVH walk does; the two see
+the hits in different orders, so where either stops the results may differ (both below the
+threshold), and elsewhere only by the order of one float product (tests/test_light_grid.py).
 
 One sort of 32-bit keys builds the lists (``_build_one``); the count of entries is read first
-on the host to size it (``grid_capacity``). Shapes: E segments, NL lights, R texels per axis, C entry
-slots per light.
+on the host to size it (``grid_capacity``). Shapes: E segments, NL lights, R texels per axis,
+C entry slots per light.
 """
 
 from __future__ import annotations
@@ -192,8 +196,9 @@ def _build_one(prims, frame, r, capacity, packed):
     ``packed`` (``packs``): each segment's rank in depth order (one sort of the E segments) goes
     into the key beside its texel, key = texel * E + rank, so one sort of the keys alone orders
     the entries exactly and the key gives the segment back: on this CPU, XLA sorts one uint32
-    array ~6x faster than one that carries a payload. Else the key is (texel, depth bin) and the
-    segment rides along as the sort's payload; an entry's depth is then its bin's front edge."""
+    array 6-7x faster than one that carries a payload (0.07 s against 0.49 s for 1.5M keys).
+    Else the key is (texel, depth bin) and the segment rides along as the sort's payload; an
+    entry's depth is then its bin's front edge."""
     axes, origin, cell = frame
     sp = _spans(prims, axes, origin, cell, r)
     seg, local, used = expand(sp["nk"] * sp["nm"], capacity)
@@ -295,9 +300,14 @@ RESOLUTIONS = (16, 32, 64, 128, 256, 512, 1024)  # the automatic resolution's ch
 def auto_resolution(counts, e: int) -> int:
     """Texels per axis when ``render.light_grid`` is 0, from ``count_entries_at(RESOLUTIONS)``
     ([len(RESOLUTIONS), NL]) for ``e`` segments: the finest at which the segments have at most
-    ``AUTO_CANDIDATES`` candidate texels each on average, for every light. Finer texels shorten
-    a ray's list (the hair over one texel) but lengthen the sort that builds the lists (the
-    texels over one segment)."""
+    ``AUTO_CANDIDATES`` candidate texels each on average, for every light, or half that where
+    the keys do not pack (``packs``: the sort then carries a payload). Finer texels shorten a
+    ray's list (the hair over one texel) but lengthen the sort that builds the lists (the texels
+    over one segment). It picks 128 on the default job, the curly and wavy grooms; at 64, 128
+    and 256 texels the transmittance pass with the build is 1.87x, 1.85x, 1.91x (default), 1.71x,
+    1.96x, 1.69x (curly) and 1.54x, 2.35x, 1.64x (wavy) faster than with the BVH walk
+    (``python -m hairjax.bench.shadow_walk --walks bvh,grid64,grid128,grid256 --jobs
+    default,curly,wavy --repeat 2``, experiments/results/bench/shadow_grid_sweep.md)."""
     ok = [r for r, c in zip(RESOLUTIONS, counts)
           if int(max(c)) <= AUTO_CANDIDATES // (1 if packs(r, e) else 2) * e]
     return ok[-1] if ok else RESOLUTIONS[0]
