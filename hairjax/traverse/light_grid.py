@@ -88,7 +88,7 @@ def grid_frame(prims, travel, r):
 
 def depth_bits(r: int) -> int:
     """Bits of quantised depth in a 32-bit key beside the texel's (r * r ids and the sentinel
-    r * r): 14 at 128 texels per axis, 9 at 2048."""
+    r * r): 17 at 128 texels per axis, 11 at 1024, 9 at 2048."""
     return 32 - (r * r).bit_length()
 
 
