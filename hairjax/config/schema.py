@@ -183,7 +183,8 @@ class RenderConfig:
                           "same hits)")
     light_grid: int = _f(0, integer(0, 2048), "shadow_rays = \"grid\": texels per light-space "
                          "axis (0: the finest power of two at which a segment covers at most 20 "
-                         "texels on average)")
+                         "texels on average, 10 where the grid's sort keys cannot pack its "
+                         "texels and segments into 32 bits)")
     shadow_grid: int = _f(128, integer(4, 512), "shadows = \"volume\": grid nodes (slices) per "
                           "light-space axis; memory 4 N^3 bytes per light")
     avsm_resolution: int = _f(256, integer(2, 2048), "shadows = \"avsm\": texels per light-space "
