@@ -10,9 +10,10 @@ order, each skipped with a line saying so when the budget left cannot hold its e
 
 1. straight.hair at 1024x1024, cone 2x2, at each ``--lanes`` value (the lane pool's size is a
    CPU-tuned 2048 by default; a GPU wants many more). The fastest lane count serves the rest.
-2. straight.hair at 1024x1024, the stochastic reference: at 4x4 first, then 16x16 if the 4x4
+2. The same with the shadow rays through the light grid (``render.shadow_rays = "grid"``).
+3. straight.hair at 1024x1024, the stochastic reference: at 4x4 first, then 16x16 if the 4x4
    time x 16 fits the budget left (else the 16x16 time is reported as that estimate).
-3. The full-size procedural curly scene (3.39M segments) at 1024x1024, cone 2x2.
+4. The full-size procedural curly scene (3.39M segments) at 1024x1024, cone 2x2.
 
 It writes ``DIR/gpu.md`` (the table beside the paper's Table 2-3 seconds) and ``DIR/gpu.json``,
 rewritten after every job, so a run cut short still leaves what it measured. straight.hair comes
@@ -46,6 +47,8 @@ def jobs(quick: bool):
     curly = paper_numbers.CONE["Curly"][2][0]
     return [
         ("straight cone 2x2", real, image + ["render.method=cone", "render.rate=2"], cone),
+        ("straight cone 2x2, light grid", real,
+         image + ["render.method=cone", "render.rate=2", "render.shadow_rays=grid"], cone),
         ("straight ray 4x4", real, image + ["render.method=ray", "render.rate=4"], None),
         ("straight ray 16x16", real, image + ["render.method=ray", "render.rate=16"], ref),
         ("curly cone 2x2", "configs/scenes/curly.toml",
@@ -105,7 +108,7 @@ def main(argv=None) -> int:
     device = f"{dev.platform}: {getattr(dev, 'device_kind', dev)} x{len(jax.devices())}"
     print(f"# gpu_check on {device}, budget {args.budget_s:.0f} s", flush=True)
     rows, notes = [], []
-    (cone, ray4, ray16, curly) = jobs(args.quick)
+    (cone, grid, ray4, ray16, curly) = jobs(args.quick)
     for lanes in args.lanes:
         r = run_job(*cone[:3], lanes) | {"paper_s": cone[3]}
         rows.append(r)
@@ -113,6 +116,13 @@ def main(argv=None) -> int:
         write(args.out, rows, notes, device)
     best = min(rows, key=lambda r: r["steady_s"])["lanes"]
     notes.append(f"lanes {best} was the fastest on the first job and serves the others")
+    if rows[0]["first_s"] + rows[0]["steady_s"] < left():
+        r = run_job(*grid[:3], best) | {"paper_s": grid[3]}
+        rows.append(r)
+        print(json.dumps(r), flush=True)
+        write(args.out, rows, notes, device)
+    else:
+        notes.append("the light-grid job skipped: the budget left cannot hold the first job again")
     r4 = run_job(*ray4[:3], best)
     rows.append(r4)
     print(json.dumps(r4), flush=True)
