@@ -25,7 +25,13 @@ import jax.numpy as jnp
 from hairjax.fragments import at as atmod
 from hairjax.render.avsm import ShadowMaps, segment_fragment
 from hairjax.render.builds import run_build
-from hairjax.traverse.light_grid import depth_bits, expand, grid_capacity, grid_frame
+from hairjax.traverse.light_grid import (
+    count_candidates,
+    depth_bits,
+    expand,
+    grid_capacity,
+    grid_frame,
+)
 from hairjax.traverse.pool import run_pool
 
 
@@ -77,18 +83,8 @@ def _candidate(sp, seg, local, r):
     return iu, iv, (iu >= 0) & (iu < r) & (iv >= 0) & (iv < r)
 
 
-def _count(prims, lights, r):
-    """[NL] int32: candidate texels over all segments, per light (sizes the splat's arrays)."""
-
-    def one(v):
-        axes, origin, cell = grid_frame(prims, v, r)
-        sp = _spans(prims, axes, origin, cell, r)
-        return jnp.sum(sp["nk"] * sp["nm"])
-
-    return jax.vmap(one)(lights.vec)
-
-
-_count_jit = jax.jit(_count, static_argnames=("r",))
+# the splat's candidates per light, on the light grid's frames
+_count_jit = jax.jit(functools.partial(count_candidates, spans=_spans), static_argnames=("r",))
 
 INSERTS_PER_STEP = 4  # curve insertions per lane-pool step (amortises the pool's refill)
 LANES = 2048
@@ -189,7 +185,7 @@ def _splat_one(prims, frame, r, nodes, capacity):
 @functools.partial(jax.jit, static_argnames=("r", "nodes", "capacity"))
 def build_maps(prims, lights, *, r: int, nodes: int, capacity: int) -> ShadowMaps:
     """The shadow maps of all lights (``lights.vec`` = travel directions; directional only);
-    ``capacity`` >= every light's candidate count (``_count``)."""
+    ``capacity`` >= every light's candidate count (``_count_jit``)."""
     axes, origin, cell = jax.vmap(lambda v: grid_frame(prims, v, r))(lights.vec)
     depth, trans, counts = jax.lax.map(
         lambda f: _splat_one(prims, f, r, nodes, capacity), (axes, origin, cell))

@@ -144,24 +144,27 @@ def _candidate(sp, seg, local, r):
     return jnp.where(ok, iu * r + iv, r * r)
 
 
-def _count(prims, lights, r):
-    """[NL] int32: candidate texels over all segments, per light (sizes the build's arrays)."""
+def count_candidates(prims, lights, r, spans=None):
+    """[NL] int32: candidate texels over all segments, per light (sizes a build's arrays):
+    the sum of ``nk * nm`` of ``spans(prims, axes, origin, cell, r)`` (this module's
+    ``_spans``, or the shadow maps' splat's) on each light's ``grid_frame``."""
+    spans = spans or _spans
 
     def one(v):
         axes, origin, cell = grid_frame(prims, v, r)
-        sp = _spans(prims, axes, origin, cell, r)
+        sp = spans(prims, axes, origin, cell, r)
         return jnp.sum(sp["nk"] * sp["nm"])
 
     return jax.vmap(one)(lights.vec)
 
 
-count_entries = jax.jit(_count)  # r traced: one compile serves every resolution
+count_entries = jax.jit(count_candidates)  # r traced: one compile serves every resolution
 
 
 @jax.jit
 def count_entries_at(prims, lights, rs):
     """[len(rs), NL] int32: ``count_entries`` at each resolution of ``rs`` [K], in one pass."""
-    return jax.vmap(lambda r: _count(prims, lights, r))(rs)
+    return jax.vmap(lambda r: count_candidates(prims, lights, r))(rs)
 
 
 def grid_capacity(n: int) -> int:
