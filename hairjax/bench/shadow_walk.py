@@ -1,6 +1,6 @@
 """The shadow-ray walks side by side: visits, cylinder tests, pass and build seconds.
 
-    python -m hairjax.bench.shadow_walk [--walks ungated,bvh,grid] [--jobs default,...]
+    python -m hairjax.bench.shadow_walk [--walks bvh,grid] [--jobs default,...]
                                         [--repeat 3] [--md out.md] [--json out.json]
 
 The walks (``--walks``, comma-separated; every one gives the same hits):
@@ -50,11 +50,8 @@ from hairjax.render import stages
 from hairjax.render.builds import prepare_grid
 from hairjax.render.driver import prepare
 from hairjax.render.fragments import Capacities
-from hairjax.render.passes import shadow_queue
+from hairjax.render.passes import shadow_queue, shadow_rays_kernel
 from hairjax.render.tiles import sample_ids, tile_order, tile_pixels, tile_samples
-from hairjax.traverse.anyhit import shadow_kernel_of
-from hairjax.traverse.light_grid import LightGrid
-from hairjax.traverse.light_grid import shadow_kernel_of as grid_kernel_of
 from hairjax.traverse.pool import run_pool
 
 JOBS = {
@@ -75,11 +72,8 @@ def walk_pass(src, prims, lights, frags, *, leaf_box, threshold, lanes, refill_e
     ok = stages.shadow_points(frags, min_weight)
     ray_of, idx, num, cap = shadow_queue(lights, frags.points, jnp.maximum(frags.frag_prim, 0),
                                          ok)
-    if isinstance(src, LightGrid):
-        kern = grid_kernel_of(src, prims, ray_of, lambda i: idx[i] % lights.count,
-                              threshold=threshold)
-    else:
-        kern = shadow_kernel_of(src, prims, ray_of, threshold=threshold, leaf_box=leaf_box)
+    kern = shadow_rays_kernel(src, prims, lights, ray_of, idx, threshold=threshold,
+                              leaf_box=leaf_box)
     res, steps = run_pool(kern, num, cap, lanes=lanes, refill_every=refill_every)
     live = jnp.arange(cap) < num
     tests = jnp.sum(jnp.where(live[:, None], res["tests"], 0), axis=0)
@@ -139,7 +133,7 @@ def trace_tiles(cfg, scene, devices):
     return tiles
 
 
-def run_job(name, cfg, repeat, log, walks=(("ungated", None), ("bvh", None))):
+def run_job(name, cfg, repeat, log, walks=(("bvh", None), ("grid", 0))):
     devices = jax.devices()
     scene = prepare(cfg)
     r, cap = cfg.render, Capacities.of(cfg)

@@ -5,7 +5,7 @@ hit, a weight (coverage x (1 - transparency)), the adaptive-transparency state, 
 points per fragment (Q = 1 for a ray, 3-4 stored points for a cone). The passes:
 
 * transmittance: one shadow ray per valid shading point and light, compacted into one queue and
-  run through the lane pool (``shadow_kernel_of``);
+  run through the lane pool (``shadow_rays_kernel``: the BVH walk or the light grid);
 * shading: Phong with the hair tangent at each point, averaged over the fragment's points, then
   composited with the visibility the AT structure gives at the fragment's depth (or, for the
   cone's composite "mask", the coverage mask's, ``render.mask``).
@@ -98,6 +98,16 @@ def shadow_queue(lights, points, point_prim, point_ok):
     return ray_of, idx, num, cap
 
 
+def shadow_rays_kernel(src, prims, lights, ray_of, idx, *, threshold, leaf_box=True):
+    """The lane-pool kernel of the queue ``shadow_queue`` made (``ray_of``, ``idx``): the BVH's
+    any-hit walk (``leaf_box``: its leaf gate, ``anyhit.shadow_query``), or the walk of a
+    ``LightGrid``'s texel lists, whose queue entry i goes to light idx[i] % NL."""
+    if isinstance(src, LightGrid):
+        return grid_kernel_of(src, prims, ray_of, lambda i: idx[i] % lights.count,
+                              threshold=threshold)
+    return shadow_kernel_of(src, prims, ray_of, threshold=threshold, leaf_box=leaf_box)
+
+
 def transmittance_pass(tree, prims, lights, points, point_prim, point_ok, *, threshold, lanes,
                        refill_every):
     """Shadow transmittance [S, K, Q, NL] for shading points [S, K, Q, 3], and the counts
@@ -112,10 +122,7 @@ def transmittance_pass(tree, prims, lights, points, point_prim, point_ok, *, thr
     s, k, q, _ = points.shape
     nl = lights.count
     ray_of, idx, num, cap = shadow_queue(lights, points, point_prim, point_ok)
-    if isinstance(tree, LightGrid):
-        kernel = grid_kernel_of(tree, prims, ray_of, lambda i: idx[i] % nl, threshold=threshold)
-    else:
-        kernel = shadow_kernel_of(tree, prims, ray_of, threshold=threshold)
+    kernel = shadow_rays_kernel(tree, prims, lights, ray_of, idx, threshold=threshold)
     res, _ = run_pool(kernel, num, cap, lanes=lanes, refill_every=refill_every)
     live = jnp.arange(cap) < num
     trans = jnp.zeros((cap,), jnp.float32).at[jnp.where(live, idx, cap)].set(
