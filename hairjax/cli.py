@@ -216,8 +216,8 @@ def _configure_render(p: argparse.ArgumentParser) -> None:
 
 def _run_render(args: argparse.Namespace) -> int:
     config, _ = _source_config(args.source, None, None, args.sets, "hairjax render")
-    from hairjax.render.driver import render
-    from hairjax.render.output import write_outputs
+    from hairjax.renderer.driver import render
+    from hairjax.renderer.output import write_outputs
 
     result = render(config, progress=not args.quiet)
     meta = {**result.meta(), "config": config.to_dict()}

@@ -12,7 +12,7 @@ import jax
 import numpy as np
 
 from hairjax.geometry import Cone, cone_coverage_analytic, cone_coverage_rays5, ray_cylinder
-from hairjax.render.mask import disc_mask, mask_offsets
+from hairjax.renderer.mask import disc_mask, mask_offsets
 
 TBIG = 1e30
 PAD = 1024

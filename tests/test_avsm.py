@@ -14,8 +14,8 @@ from hairjax import oracle
 from hairjax.config import LightConfig
 from hairjax.errors import ConfigError
 from hairjax.hair import Segments
-from hairjax.render import avsm, avsm_build, driver
-from hairjax.render.passes import Lights
+from hairjax.renderer import avsm, avsm_build, driver
+from hairjax.renderer.passes import Lights
 from hairjax.traverse.prims import Prims
 from tests.test_volume_shadows import LOOKUP_ROWS, TILTED, pad_rows, random_slab, strands
 

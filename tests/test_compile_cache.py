@@ -11,7 +11,7 @@ import pytest
 import tiny
 
 from hairjax.config import config_from_dict
-from hairjax.render import compiled, driver
+from hairjax.renderer import compiled, driver
 
 # the tiny scene and settings test_render and test_windows render too (tests/tiny.py), so that
 # the suite compiles their shared shapes once

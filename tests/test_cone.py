@@ -15,7 +15,7 @@ from hairjax.bvh import build, hybrid, layout
 from hairjax.config import config_from_dict
 from hairjax.fragments import at as atmod
 from hairjax.oracle import band_fraction_np, coverage_exact_np
-from hairjax.render import driver
+from hairjax.renderer import driver
 from hairjax.traverse.closest import FAR, closest_kernel
 from hairjax.traverse.cone import (
     END0,

@@ -16,8 +16,8 @@ from test_cone import E2E, e2e_render
 from hairjax.config import ConfigError, config_from_dict
 from hairjax.geometry.obb import onb
 from hairjax.oracle import ray_cylinder_np
-from hairjax.render.mask import MASK_POINTS, mask_offsets, mask_visibility
-from hairjax.render.shade import composite
+from hairjax.renderer.mask import MASK_POINTS, mask_offsets, mask_visibility
+from hairjax.renderer.shade import composite
 from hairjax.traverse.prims import Prims
 
 
@@ -283,7 +283,7 @@ def _frag_vis_pass():
     pass's inputs and the pass for a composite."""
     from test_cone import e2e_scene
 
-    from hairjax.render.conetrace import cone_trace_fn
+    from hairjax.renderer.conetrace import cone_trace_fn
 
     scene = e2e_scene()
     px = jnp.arange(1024, dtype=jnp.int32) % 32

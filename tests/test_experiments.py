@@ -13,7 +13,7 @@ from hairjax.experiments import paper_numbers as paper
 from hairjax.experiments import tables
 from hairjax.experiments.runner import error_parts, rms_percent
 from hairjax.experiments.spec import spec_from_dict
-from hairjax.render import driver, tiles
+from hairjax.renderer import driver, tiles
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "experiments"
 TABLES = ("table2", "table3", "table4", "table5", "table6")

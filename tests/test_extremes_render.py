@@ -19,7 +19,7 @@ from hairjax.bench.extremes.renders import measure_render, render_case, render_c
 from hairjax.bench.extremes.scenes import FOV_FAR
 from hairjax.config import LightConfig
 from hairjax.fragments import at as atmod
-from hairjax.render.passes import Lights
+from hairjax.renderer.passes import Lights
 
 
 @pytest.mark.parametrize("name", [
@@ -70,7 +70,7 @@ def test_cone_render_deterministic_across_runs_and_tile_sizes():
 @functools.partial(jax.jit, static_argnames=("shading",))
 def _passes(tree, prims, lights, points, prim, t, view, shading):
     """transmittance_pass + shading_pass on one fragment per sample [S] at ``points``."""
-    from hairjax.render.passes import shading_pass, transmittance_pass
+    from hairjax.renderer.passes import shading_pass, transmittance_pass
 
     s = points.shape[0]
     pts = points[:, None, None, :]

@@ -1,6 +1,6 @@
 """The package's rooms import only from their own layer or the layers below it.
 
-geometry < bvh < fragments < traverse < render < experiments < cli, on a base of data modules
+geometry < bvh < fragments < traverse < renderer < experiments < cli, on a base of data modules
 (errors, hair I/O, scenes, config). Read from the source with ``ast``, function-level imports
 included, so a lazy import cannot hide an upward dependency.
 """
@@ -22,7 +22,7 @@ LAYERS = {
     "bvh": 2,
     "fragments": 3,
     "traverse": 4,
-    "camera": 5, "render": 5,
+    "camera": 5, "renderer": 5,
     "experiments": 6, "bench": 6, "peer": 6,
     "runtime": 7, "cli": 7,
 }
@@ -73,6 +73,6 @@ def test_no_module_imports_from_a_layer_above_it(path):
 def test_the_check_sees_upward_imports():
     # the rule itself can fail: a traversal module importing the renderer, lazily or relatively
     probe = PACKAGE / "traverse" / "probe.py"
-    src = "def f():\n    from hairjax.render import driver\n\nfrom ..cli import main\n"
-    assert [room for _, room in sorted(imported_rooms(probe, src))] == ["render", "cli"]
-    assert LAYERS["render"] > LAYERS["traverse"] and LAYERS["cli"] > LAYERS["traverse"]
+    src = "def f():\n    from hairjax.renderer import driver\n\nfrom ..cli import main\n"
+    assert [room for _, room in sorted(imported_rooms(probe, src))] == ["renderer", "cli"]
+    assert LAYERS["renderer"] > LAYERS["traverse"] and LAYERS["cli"] > LAYERS["traverse"]

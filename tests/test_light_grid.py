@@ -14,9 +14,9 @@ from tiny import cfg
 
 from hairjax.errors import ConfigError
 from hairjax.oracle import all_hits_np
-from hairjax.render import driver
-from hairjax.render.builds import prepare_grid
-from hairjax.render.passes import Lights
+from hairjax.renderer import driver
+from hairjax.renderer.builds import prepare_grid
+from hairjax.renderer.passes import Lights
 from hairjax.traverse import light_grid as lg
 from hairjax.traverse.anyhit import shadow_kernel_of
 from hairjax.traverse.closest import FAR

@@ -25,7 +25,7 @@ from walks import run
 from hairjax.bvh import build, hybrid, layout, stats
 from hairjax.config import config_from_dict
 from hairjax.hair import segments_of
-from hairjax.render import driver
+from hairjax.renderer import driver
 from hairjax.scenes import make_scene
 from hairjax.traverse.anyhit import shadow_kernel
 from hairjax.traverse.closest import FAR, closest_kernel

@@ -23,8 +23,8 @@ from hairjax.bvh import build, hybrid, layout
 from hairjax.config import config_from_dict
 from hairjax.hair import Segments
 from hairjax.oracle import all_hits_np
-from hairjax.render import driver, raytrace, stages
-from hairjax.render.stages import fragment_visibility
+from hairjax.renderer import driver, raytrace, stages
+from hairjax.renderer.stages import fragment_visibility
 from hairjax.traverse.closest import closest_kernel
 from hairjax.traverse.prims import Prims
 

@@ -1,4 +1,4 @@
-"""hairjax.render.output: EXR/PNG/JSON contents, and all-or-nothing writes."""
+"""hairjax.renderer.output: EXR/PNG/JSON contents, and all-or-nothing writes."""
 
 import json
 import os
@@ -8,8 +8,8 @@ import matplotlib.image
 import numpy as np
 import pytest
 
-from hairjax.render import output
-from hairjax.render.output import read_exr, srgb_encode, write_outputs
+from hairjax.renderer import output
+from hairjax.renderer.output import read_exr, srgb_encode, write_outputs
 
 
 def _image(h=5, w=7, seed=0):

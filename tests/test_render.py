@@ -10,8 +10,8 @@ import numpy as np
 from tiny import cfg
 
 from hairjax import cli
-from hairjax.render import driver, stages
-from hairjax.render.output import read_exr
+from hairjax.renderer import driver, stages
+from hairjax.renderer.output import read_exr
 
 
 @functools.cache
@@ -72,7 +72,7 @@ def test_no_self_shadowing_acne():
 
     from hairjax.camera import pixel_samples
     from hairjax.config import LightConfig
-    from hairjax.render.passes import Lights
+    from hairjax.renderer.passes import Lights
 
     c = cfg(bvh="aabb")
     sc = scene("aabb")
@@ -135,7 +135,7 @@ def test_two_host_devices_give_the_same_image(tmp_path):
         import sys, numpy as np, jax
         sys.path.insert(0, {str(os.path.dirname(__file__))!r})
         from test_render import cfg
-        from hairjax.render import driver
+        from hairjax.renderer import driver
         out = driver.render(cfg(bvh="aabb"))
         assert out.devices == 2, jax.devices()
         t = out.timings  # no scene given: the render prepared it, and says how long it took
@@ -150,7 +150,7 @@ def test_two_host_devices_give_the_same_image(tmp_path):
 
 def test_fragments_is_a_pytree_whose_absent_fields_are_structure_not_leaves():
     from hairjax.fragments.at import at_init
-    from hairjax.render.fragments import Fragments
+    from hairjax.renderer.fragments import Fragments
 
     s, k, q = 4, 3, 2
     at = jax.vmap(lambda _: at_init(5))(jnp.arange(s))

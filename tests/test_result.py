@@ -4,8 +4,8 @@ import json
 
 import numpy as np
 
-from hairjax.render.output import to_json_data
-from hairjax.render.result import RenderResult, Status
+from hairjax.renderer.output import to_json_data
+from hairjax.renderer.result import RenderResult, Status
 
 # The JSON keys the CLI and the experiment cache write, in this order (before "config").
 META_KEYS = ["timings", "counters", "status", "rays_per_second", "total_rays_per_second", "tiles",
@@ -59,7 +59,7 @@ def test_lost_any_counts_overflow_and_culled_samples():
 
 def test_capacities_are_the_configs_static_sizes():
     from hairjax.config import config_from_dict
-    from hairjax.render.fragments import Capacities
+    from hairjax.renderer.fragments import Capacities
 
     cfg = config_from_dict({"render": {"fragments": 12, "at_nodes": 6, "lanes": 64,
                                        "refill_every": 3}})

@@ -1,4 +1,4 @@
-"""hairjax.render.shade: Kajiya-Kay closed forms, lights, degenerate inputs, the composite."""
+"""hairjax.renderer.shade: Kajiya-Kay closed forms, lights, degenerate inputs, the composite."""
 
 import math
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hairjax.config import LightConfig
-from hairjax.render.shade import (
+from hairjax.renderer.shade import (
     Light,
     composite,
     light_direction,
@@ -152,7 +152,7 @@ def test_point_colors_shades_only_real_points_and_does_not_depend_on_the_tile():
     # colour as shading the slot directly, and the same colour whatever the batch it is in (here
     # slices of the samples: 2 chunks for all of them, 1 for a slice).
     from hairjax.fragments import sparse
-    from hairjax.render import passes
+    from hairjax.renderer import passes
 
     rng = np.random.default_rng(0)
     s, k, q = 448, 8, 4

@@ -16,7 +16,7 @@ import pytest
 
 from hairjax.camera import pixel_samples
 from hairjax.config import config_from_dict
-from hairjax.render import driver, stages, tiles
+from hairjax.renderer import driver, stages, tiles
 
 BASE = {
     "name": "skip",

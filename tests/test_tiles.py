@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hairjax.config import config_from_dict
-from hairjax.render import driver, tiles
+from hairjax.renderer import driver, tiles
 
 BASE = {
     "name": "tiles",

@@ -15,9 +15,9 @@ from hairjax import oracle
 from hairjax.config import LightConfig, config_from_dict
 from hairjax.errors import ConfigError
 from hairjax.hair import Segments
-from hairjax.render import builds, driver
-from hairjax.render import volume_shadows as vs
-from hairjax.render.passes import Lights
+from hairjax.renderer import builds, driver
+from hairjax.renderer import volume_shadows as vs
+from hairjax.renderer.passes import Lights
 from hairjax.traverse.prims import Prims
 
 

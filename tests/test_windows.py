@@ -8,7 +8,7 @@ import tiny
 
 from hairjax.experiments import metrics
 from hairjax.experiments.windows import grid_shape, sample_windows
-from hairjax.render import driver
+from hairjax.renderer import driver
 
 
 def test_windows_are_deterministic_stratified_and_inside_the_frame():

@@ -44,7 +44,7 @@ from hairjax.bench import ROOT, host_devices
 from hairjax.config import config_from_dict, load_config
 from hairjax.errors import ConfigError
 from hairjax.experiments.runner import error_parts, rms_percent
-from hairjax.render.driver import prepare, render
+from hairjax.renderer.driver import prepare, render
 
 
 def parse_rates(text):

@@ -33,7 +33,7 @@ import jax
 from hairjax.bench import ROOT
 from hairjax.config import load_config
 from hairjax.experiments import paper_numbers
-from hairjax.render import driver
+from hairjax.renderer import driver
 
 
 def jobs(quick: bool):

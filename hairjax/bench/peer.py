@@ -106,7 +106,7 @@ def with_size(cfg, scene, size):
 
 
 def hairjax_build(cfg, repeat):
-    from hairjax.render.driver import prepare
+    from hairjax.renderer.driver import prepare
 
     times, bvh = [], []
     for _ in range(repeat + 1):  # the first call compiles the builder
@@ -118,7 +118,7 @@ def hairjax_build(cfg, repeat):
 
 
 def hairjax_render(cfg, scene, repeat):
-    from hairjax.render.driver import render
+    from hairjax.renderer.driver import render
 
     runs = [render(cfg, scene) for _ in range(repeat)]
     tm = lambda k: med(r.timings[k] for r in runs)

@@ -36,7 +36,7 @@ import jax
 from hairjax.bench import ROOT, host_devices
 from hairjax.config import load_config
 from hairjax.errors import HairjaxError
-from hairjax.render import driver
+from hairjax.renderer import driver
 
 QUICK = ["scene.scale=0.01", "image.width=32", "image.height=32"]
 # A render pass (its ``timings`` key) and a piece of the name of the executable that runs it.

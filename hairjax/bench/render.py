@@ -26,7 +26,7 @@ from pathlib import Path
 from hairjax.bench import host_devices
 from hairjax.config import config_from_dict
 from hairjax.errors import HairjaxError
-from hairjax.render.driver import prepare, render
+from hairjax.renderer.driver import prepare, render
 from hairjax.scene import data_dir
 
 PEER_CAMERA = {  # ../shared/PEER.md's view of straight.hair

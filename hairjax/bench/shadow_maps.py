@@ -29,8 +29,8 @@ from hairjax.bench import host_devices
 from hairjax.bench.cone import reference_cache
 from hairjax.config import load_config
 from hairjax.experiments.runner import rms_percent
-from hairjax.render import avsm_build
-from hairjax.render.driver import prepare, render
+from hairjax.renderer import avsm_build
+from hairjax.renderer.driver import prepare, render
 
 
 def _run(cfg, scene, repeat):

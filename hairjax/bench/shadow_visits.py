@@ -24,10 +24,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from hairjax.config import load_config
-from hairjax.render import stages
-from hairjax.render.driver import prepare
-from hairjax.render.passes import shadow_queue
-from hairjax.render.tiles import sample_ids, tile_order, tile_pixels, tile_samples
+from hairjax.renderer import stages
+from hairjax.renderer.driver import prepare
+from hairjax.renderer.passes import shadow_queue
+from hairjax.renderer.tiles import sample_ids, tile_order, tile_pixels, tile_samples
 from hairjax.traverse import visits
 from hairjax.traverse.pool import run_pool
 

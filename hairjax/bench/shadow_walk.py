@@ -46,12 +46,12 @@ from hairjax.bench import ROOT, host_devices
 from hairjax.config import load_config
 from hairjax.errors import ConfigError, HairjaxError
 from hairjax.experiments.experiment import git_commit
-from hairjax.render import stages
-from hairjax.render.builds import prepare_grid
-from hairjax.render.driver import prepare
-from hairjax.render.fragments import Capacities
-from hairjax.render.passes import shadow_queue, shadow_rays_kernel
-from hairjax.render.tiles import sample_ids, tile_order, tile_pixels, tile_samples
+from hairjax.renderer import stages
+from hairjax.renderer.builds import prepare_grid
+from hairjax.renderer.driver import prepare
+from hairjax.renderer.fragments import Capacities
+from hairjax.renderer.passes import shadow_queue, shadow_rays_kernel
+from hairjax.renderer.tiles import sample_ids, tile_order, tile_pixels, tile_samples
 from hairjax.traverse.pool import run_pool
 
 JOBS = {

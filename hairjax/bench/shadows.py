@@ -36,7 +36,7 @@ from hairjax.bench import ROOT
 from hairjax.config import config_from_dict, load_config
 from hairjax.errors import ConfigError
 from hairjax.experiments.runner import rms_percent
-from hairjax.render.driver import prepare, render
+from hairjax.renderer.driver import prepare, render
 
 
 def base_config(args):

@@ -40,7 +40,7 @@ from hairjax.errors import ConfigError
 from hairjax.experiments.experiment import git_commit
 from hairjax.experiments.metrics import error_metrics
 from hairjax.experiments.windows import sample_windows
-from hairjax.render.driver import prepare
+from hairjax.renderer.driver import prepare
 
 METRICS = ("rms", "flip", "ssim")
 

@@ -22,15 +22,15 @@ from pathlib import Path
 import numpy as np
 
 from hairjax.paths import cache_dir
-from hairjax.render.output import write_outputs
-from hairjax.render.result import RenderResult
+from hairjax.renderer.output import write_outputs
+from hairjax.renderer.result import RenderResult
 
 __all__ = ["RenderCache", "code_fingerprint", "default_cache_dir", "environment", "render_key"]
 
 _PACKAGE = Path(__file__).resolve().parents[1]
 _NOT_RENDERER = ("experiments", "bench", "cli.py")
 # Modules only the cone tracer runs: an edit to them leaves ray renders (the references) valid.
-CONE_ONLY = ("render/conetrace.py", "traverse/cone.py", "geometry/cone.py",
+CONE_ONLY = ("renderer/conetrace.py", "traverse/cone.py", "geometry/cone.py",
              "geometry/coverage.py")
 
 

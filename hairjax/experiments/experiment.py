@@ -13,7 +13,7 @@ from hairjax.experiments.markdown import markdown
 from hairjax.experiments.runner import Runner
 from hairjax.experiments.spec import load_spec
 from hairjax.experiments.tables import equivalence_rule, run_table
-from hairjax.render.output import to_json_data
+from hairjax.renderer.output import to_json_data
 
 __all__ = ["default_out_dir", "run_experiment"]
 

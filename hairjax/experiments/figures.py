@@ -320,7 +320,7 @@ def fig_details(results, figures_dir, written) -> None:
         return
     from hairjax.experiments.metrics import flip_map
     from hairjax.experiments.windows import sample_windows
-    from hairjax.render.output import srgb_encode
+    from hairjax.renderer.output import srgb_encode
 
     plt = _plt()
     cov = _primary(results)
@@ -414,7 +414,7 @@ def fig1_scenes(results, figures_dir, written) -> None:
     if res is None:
         return
     size = res["spec"].get("figure1_size", FIG1_SIZE)
-    from hairjax.render.output import srgb_encode
+    from hairjax.renderer.output import srgb_encode
 
     rows = _sweep_rows(results)
     run = _square_runner(res, size, 0, "Figure 1")

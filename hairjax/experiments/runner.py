@@ -28,7 +28,7 @@ from hairjax.experiments.cache import RenderCache, environment, render_key
 from hairjax.experiments.metrics import rms_percent
 from hairjax.experiments.spec import PAPER_ROWS, SCENE_DIR, Spec
 from hairjax.experiments.windows import Windows, sample_windows
-from hairjax.render import driver, tiles
+from hairjax.renderer import driver, tiles
 from hairjax.scene import load_hair
 
 __all__ = ["Render", "Runner", "error_parts", "rms_percent"]
@@ -317,7 +317,7 @@ class Runner:
         """Free a finished scene's device buffers, pixels and jax's own caches (its records
         stay). Every executable XLA:CPU keeps holds memory maps, and a six-scene sweep that kept
         them all ran out of them (LLVM "Cannot allocate memory", vm.max_map_count). The render
-        passes live in a bounded LRU (``hairjax.render.compiled``) and need no clearing; the
+        passes live in a bounded LRU (``hairjax.renderer.compiled``) and need no clearing; the
         BVH build's jitted passes sit in jax's per-shape caches, which ``clear_caches`` empties
         (each scene has its own segment count, so they would never be hit again)."""
         for k in [k for k in self._prepared if k[0] == scene]:

@@ -18,7 +18,7 @@ from hairjax.bvh import hybrid, layout
 from hairjax.bvh.treelets import sah_cost
 from hairjax.geometry.obb import obb_frame, segment_length
 from hairjax.hair import Segments
-from hairjax.render import prepare
+from hairjax.renderer import prepare
 from hairjax.traverse.anyhit import shadow_kernel
 from hairjax.traverse.closest import FAR, closest_kernel
 from hairjax.traverse.pool import run_pool

@@ -1,4 +1,4 @@
-"""``RenderResult``: what :func:`hairjax.render.driver.render` returns.
+"""``RenderResult``: what :func:`hairjax.renderer.driver.render` returns.
 
 The arrays (image, alpha, per-pixel test counts) and the render's record: per-phase timings,
 traversal counters, the ``Status`` of result codes, throughput, tiling and the BVH statistics.

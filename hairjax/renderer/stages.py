@@ -12,11 +12,11 @@ import jax.numpy as jnp
 from hairjax.config import Config
 from hairjax.fragments import at as atmod
 from hairjax.fragments.at import ATState
-from hairjax.render.avsm import avsm_transmittance_pass
-from hairjax.render.fragments import Capacities, Fragments
-from hairjax.render.passes import shading_pass, transmittance_pass
-from hairjax.render.raytrace import ray_trace_pass
-from hairjax.render.volume_shadows import volume_transmittance_pass
+from hairjax.renderer.avsm import avsm_transmittance_pass
+from hairjax.renderer.fragments import Capacities, Fragments
+from hairjax.renderer.passes import shading_pass, transmittance_pass
+from hairjax.renderer.raytrace import ray_trace_pass
+from hairjax.renderer.volume_shadows import volume_transmittance_pass
 
 __all__ = [
     "avsm_transmit",
@@ -102,6 +102,6 @@ def trace_fn(cfg: Config, plain: bool):
             ray_trace_pass, k=cap.fragments, at_nodes=cap.at_nodes, cutoff=r.cutoff,
             factor=r.cutoff_factor, lanes=cap.lanes, refill_every=cap.refill_every, plain=plain,
         ), 1
-    from hairjax.render.conetrace import cone_trace_fn
+    from hairjax.renderer.conetrace import cone_trace_fn
 
     return cone_trace_fn(cfg, plain), r.shading_points

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from hairjax.camera import sample_rays
-from hairjax.render.fragments import Fragments
+from hairjax.renderer.fragments import Fragments
 from hairjax.traverse.closest import HIT_BUFFER, VISITS_PER_STEP, closest_kernel
 from hairjax.traverse.pool import run_leading
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from hairjax.fragments import at as atmod
 from hairjax.fragments import sparse
-from hairjax.render import shade as shademod
+from hairjax.renderer import shade as shademod
 from hairjax.traverse.anyhit import shadow_kernel_of
 from hairjax.traverse.closest import FAR
 from hairjax.traverse.light_grid import LightGrid

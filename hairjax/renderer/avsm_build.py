@@ -1,4 +1,4 @@
-"""Building the adaptive volumetric shadow maps of ``hairjax.render.avsm`` by splatting.
+"""Building the adaptive volumetric shadow maps of ``hairjax.renderer.avsm`` by splatting.
 
 Every segment's shadow strip is splatted to the texels it covers, so the cost is per fragment
 (segment x covered texel), with no BVH walk: a walk per texel through the whole hair visited
@@ -23,8 +23,8 @@ import jax
 import jax.numpy as jnp
 
 from hairjax.fragments import at as atmod
-from hairjax.render.avsm import ShadowMaps, segment_fragment
-from hairjax.render.builds import run_build
+from hairjax.renderer.avsm import ShadowMaps, segment_fragment
+from hairjax.renderer.builds import run_build
 from hairjax.traverse.light_grid import (
     count_candidates,
     depth_bits,

@@ -1,9 +1,9 @@
 """Render a config: trace -> transmittance -> shade, tile by tile, on every device.
 
-:func:`render` is the entry point. The scene comes from :func:`~hairjax.render.prepare.prepare`
-(built here when not given), the tile sizes and sample layout from :mod:`hairjax.render.tiles`,
-the three per-tile stages from :mod:`hairjax.render.stages`. Every tile has the same shape, so
-each stage is compiled once, ahead of time (``hairjax.render.compiled``), and the compile time
+:func:`render` is the entry point. The scene comes from :func:`~hairjax.renderer.prepare.prepare`
+(built here when not given), the tile sizes and sample layout from :mod:`hairjax.renderer.tiles`,
+the three per-tile stages from :mod:`hairjax.renderer.stages`. Every tile has the same shape, so
+each stage is compiled once, ahead of time (``hairjax.renderer.compiled``), and the compile time
 is reported apart from the render time (``timings.compile``).
 """
 
@@ -18,14 +18,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from hairjax.config import Config
-from hairjax.render import compiled as compiled_passes
-from hairjax.render import stages
-from hairjax.render.avsm_build import prepare_maps
-from hairjax.render.builds import prepare_grid
-from hairjax.render.fragments import Capacities
-from hairjax.render.prepare import Scene, prepare
-from hairjax.render.result import RenderResult, Status
-from hairjax.render.tiles import (
+from hairjax.renderer import compiled as compiled_passes
+from hairjax.renderer import stages
+from hairjax.renderer.avsm_build import prepare_maps
+from hairjax.renderer.builds import prepare_grid
+from hairjax.renderer.fragments import Capacities
+from hairjax.renderer.prepare import Scene, prepare
+from hairjax.renderer.result import RenderResult, Status
+from hairjax.renderer.tiles import (
     pixel_mean,
     pixel_rows,
     sample_ids,
@@ -33,7 +33,7 @@ from hairjax.render.tiles import (
     tile_pixels,
     tile_samples,
 )
-from hairjax.render.volume_shadows import prepare_volumes
+from hairjax.renderer.volume_shadows import prepare_volumes
 
 # prepare and Scene are part of the entry point (prepare once, render many configs of it),
 # RenderResult and Status what it returns.
@@ -67,7 +67,7 @@ def _spread(trace, transmit, shade, devices):
 
 def compile_stats() -> dict:
     """Hits, misses (= compiles) and seconds per pass of the compiled-pass cache
-    (``hairjax.render.compiled``: an LRU of ``compiled.CAPACITY`` executables)."""
+    (``hairjax.renderer.compiled``: an LRU of ``compiled.CAPACITY`` executables)."""
     return compiled_passes.compile_stats()
 
 
@@ -92,7 +92,7 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
            pixels=None) -> RenderResult:
     """Render ``cfg``: the image [H, W, 3] linear, alpha [H, W], per-pixel test counts
     [H, W, 2] (node box tests, primitive tests of the primary samples), timings, counters and
-    status, as a :class:`~hairjax.render.result.RenderResult`.
+    status, as a :class:`~hairjax.renderer.result.RenderResult`.
 
     ``pixels`` (int [P], frame pixel ids ``py * width + px``): render only those pixels of the
     frame; image, alpha and tests are then rows [P, 3], [P], [P, 2] in that order. A pixel's

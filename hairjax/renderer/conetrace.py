@@ -17,8 +17,8 @@ import jax
 import jax.numpy as jnp
 
 from hairjax.camera import sample_cones
-from hairjax.render.fragments import Capacities, Fragments
-from hairjax.render.mask import mask_visibility
+from hairjax.renderer.fragments import Capacities, Fragments
+from hairjax.renderer.mask import mask_visibility
 from hairjax.traverse.closest import HIT_BUFFER
 from hairjax.traverse.cone import NODES_PER_STEP, cone_kernel, fragment_points
 from hairjax.traverse.pool import run_leading

@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 
 from hairjax.config import Config
-from hairjax.render.mask import MASK_POINTS
-from hairjax.render.shade import ordered_sum
+from hairjax.renderer.mask import MASK_POINTS
+from hairjax.renderer.shade import ordered_sum
 
 __all__ = ["MAX_TILE_SAMPLES", "TILE_ALIGN", "budget_samples", "pixel_mean", "pixel_rows",
            "sample_ids", "tile_order", "tile_pixels", "tile_samples"]

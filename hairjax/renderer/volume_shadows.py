@@ -61,7 +61,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from hairjax.geometry.frames import light_basis
-from hairjax.render.builds import run_build
+from hairjax.renderer.builds import run_build
 
 # Splat points per segment: enough for a spacing of at most half a cell along every grid axis
 # (the bilinear splat then leaves no beading), at most MAX_SAMPLES (the splat's cost is E x M).

@@ -1,6 +1,6 @@
 """Scene preparation: a config's hair, camera, lights and BVH, on the device, built once.
 
-A :class:`Scene` is what :func:`hairjax.render.driver.render` traces; the experiment runner
+A :class:`Scene` is what :func:`hairjax.renderer.driver.render` traces; the experiment runner
 builds one per scene and BVH variant and renders every rate and method of it.
 """
 
@@ -16,7 +16,7 @@ from hairjax.bvh import hybrid, layout, treelets
 from hairjax.camera import camera_from_config
 from hairjax.config import Config
 from hairjax.hair import segments_of
-from hairjax.render.passes import Lights
+from hairjax.renderer.passes import Lights
 from hairjax.scene import load_hair
 from hairjax.traverse.prims import Prims
 
