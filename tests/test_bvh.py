@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from hairjax.bvh import build, hybrid, layout, treelets
+from hairjax.bvh.pipeline import PassClock
 from hairjax.errors import StatusError
 from hairjax.geometry.obb import point_to_local
 from hairjax.traverse.prims import leaf_obb
@@ -101,8 +102,9 @@ def check_tree(bvh, lo, hi):
 @pytest.mark.parametrize("n,dup", [(2, False), (3, False), (17, False), (300, False), (300, True)])
 def test_karras_matches_reference(bits, n, dup):
     lo, hi, c = random_prims(n, seed=n, dup=dup)
-    keys, perm = build.morton_sort(jnp.asarray(c), bits=bits)
-    bvh = build.lbvh_from_keys(keys, perm, jnp.asarray(lo), jnp.asarray(hi))
+    clock = PassClock()  # keeps each pass's output: the sorted keys
+    bvh = build.build(lo, hi, c, bits=bits, rounds=0, run=clock)
+    keys, _ = clock.outputs["sort"]
     assert tree_ranges(bvh) == reference_ranges([np.asarray(k) for k in keys], n)
     check_tree(bvh, lo, hi)
 

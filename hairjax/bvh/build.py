@@ -1,6 +1,6 @@
 """The BVH builder: boxes and centres in, a flat tree and a primitive permutation out.
 
-Passes (each a jitted array pass; ``hairjax.bvh.timed`` times them one by one):
+Passes (``PASSES``, each a jitted array pass; ``hairjax.bvh.pipeline`` times them one by one):
 Morton codes -> sort -> Karras radix tree -> bounds (range queries) -> TRBVH rounds.
 The hybrid AABB/OBB leaves are added by ``hairjax.bvh.hybrid``; the traversal layout by
 ``hairjax.bvh.layout``.
@@ -16,6 +16,8 @@ import jax.numpy as jnp
 
 from hairjax.bvh import bounds, morton, radix_tree, treelets
 from hairjax.errors import StatusError
+
+PASSES = ("morton", "sort", "radix_tree", "bounds", "treelets")
 
 
 @functools.partial(
@@ -60,22 +62,30 @@ def check_inputs(lo, hi, centroids):
 
 
 @functools.partial(jax.jit, static_argnames=("bits",))
-def morton_sort(centroids, *, bits=63):
-    """Sorted Morton keys (tuple of [n] uint32) and the permutation [n] int32."""
-    keys = (morton.morton30(centroids),) if bits == 30 else morton.morton63(centroids)
-    return morton.sort_codes(keys)
+def morton_pass(centroids, *, bits=63):
+    """Morton keys of the centroids (tuple of [n] uint32, most significant first)."""
+    return (morton.morton30(centroids),) if bits == 30 else morton.morton63(centroids)
+
+
+sort_pass = jax.jit(morton.sort_codes)  # (sorted keys, permutation [n] int32)
+radix_pass = functools.partial(jax.jit, compiler_options=treelets.SERIAL_CPU)(  # 16 vs 24 ms
+    radix_tree.radix_tree)  # on 150K keys: (children, parent, ranges)
 
 
 @jax.jit
-def lbvh_from_keys(keys, perm, lo, hi):
-    """Radix tree + bounds for sorted keys; ``lo, hi`` [n, 3] in primitive order."""
-    n = perm.shape[0]
-    children, parent, ranges = radix_tree.radix_tree(keys)
-    leaf_lo, leaf_hi = lo[perm], hi[perm]
-    node_lo, node_hi = bounds.range_bounds(leaf_lo, leaf_hi, ranges)
+def bounds_pass(children, parent, ranges, perm, lo, hi):
+    """The LBVH: node boxes by range queries over the leaves; ``lo, hi`` [n, 3] in primitive
+    order."""
+    node_lo, node_hi = bounds.range_bounds(lo[perm], hi[perm], ranges)
     size = (ranges[:, 1] - ranges[:, 0] + 1).astype(jnp.int32)
-    del n
     return Bvh(children=children, parent=parent, lo=node_lo, hi=node_hi, size=size, perm=perm)
+
+
+def run_pass(name, fn, *args, **kw):
+    """The plain pass runner: ``fn(*args, **kw)`` (``hairjax.bvh.pipeline.PassClock`` is the
+    timing one)."""
+    del name
+    return fn(*args, **kw)
 
 
 def trbvh(bvh: Bvh, rounds: int = 3, gamma: int = treelets.TREELET_LEAVES, chunk=None) -> Bvh:
@@ -93,9 +103,16 @@ def trbvh(bvh: Bvh, rounds: int = 3, gamma: int = treelets.TREELET_LEAVES, chunk
     return dataclasses.replace(bvh, children=children, parent=parent, lo=lo, hi=hi, size=size)
 
 
-def build(lo, hi, centroids, *, bits=63, rounds=3, gamma=treelets.TREELET_LEAVES) -> Bvh:
-    """LBVH (+ TRBVH when ``rounds`` > 0) over primitive boxes ``lo, hi`` and ``centroids``."""
+def build(lo, hi, centroids, *, bits=63, rounds=3, gamma=treelets.TREELET_LEAVES,
+          run=run_pass) -> Bvh:
+    """LBVH (+ TRBVH when ``rounds`` > 0) over primitive boxes ``lo, hi`` and ``centroids``.
+
+    Each of ``PASSES`` runs through ``run(name, fn, *args, **kw)``: the timed build
+    (``hairjax.bvh.pipeline``) passes a clock there, so that it times this very sequence."""
     lo, hi, centroids = (jnp.asarray(a, jnp.float32) for a in (lo, hi, centroids))
     check_inputs(lo, hi, centroids)
-    keys, perm = morton_sort(centroids, bits=bits)
-    return trbvh(lbvh_from_keys(keys, perm, lo, hi), rounds=rounds, gamma=gamma)
+    keys = run("morton", morton_pass, centroids, bits=bits)
+    keys, perm = run("sort", sort_pass, keys)
+    children, parent, ranges = run("radix_tree", radix_pass, keys)
+    lbvh = run("bounds", bounds_pass, children, parent, ranges, perm, lo, hi)
+    return run("treelets", trbvh, lbvh, rounds=rounds, gamma=gamma)
