@@ -13,9 +13,10 @@ from tiny import cfg
 from hairjax import oracle
 from hairjax.config import LightConfig
 from hairjax.errors import ConfigError
+from hairjax.geometry.lights import Lights
 from hairjax.hair import Segments
-from hairjax.renderer import avsm, avsm_build, driver
-from hairjax.renderer.passes import Lights
+from hairjax.renderer import driver
+from hairjax.shadows import LightFrame, TransmitOptions, avsm, avsm_build
 from hairjax.traverse.prims import Prims
 from tests.test_volume_shadows import LOOKUP_ROWS, TILTED, pad_rows, random_slab, strands
 
@@ -33,11 +34,11 @@ def lookup(prims, maps, pts, prim, ok=None):
     per map and scene shape)."""
     p = len(pts)
     pts, prim, ok = pad_rows(pts, prim, np.ones(p, bool) if ok is None else ok, LOOKUP_ROWS)
-    tr, counts = jax.jit(avsm.avsm_transmittance_pass)(
-        maps, prims, jnp.asarray(pts, jnp.float32)[:, None, None, :],
-        jnp.asarray(prim, jnp.int32)[:, None], jnp.asarray(ok)[:, None, None])
+    tr, counts = jax.jit(maps.transmit, static_argnames=("opts",))(
+        prims, None, jnp.asarray(pts, jnp.float32), jnp.asarray(prim, jnp.int32),
+        jnp.asarray(ok), opts=TransmitOptions())
     assert not np.asarray(counts).any()  # no shadow rays
-    return np.asarray(tr)[:p, 0, 0, :]
+    return np.asarray(tr)[:p]
 
 
 @functools.cache
@@ -45,7 +46,7 @@ def sparse_scene():
     """8 hairs along x, one per texel row of an 8 x 8 map (y = -0.875 + 0.25 k, r = 0.03), at
     random z, tau = 0.4. One hair per texel column: the texel's exact average is then the
     product the map keeps (hairs side by side in one texel block more than the product; that
-    assumption is the map's, as in ``volume_shadows``)."""
+    assumption is the map's, as in ``hairjax.shadows.volume``)."""
     rng = np.random.default_rng(3)
     return strands(-0.875 + 0.25 * np.arange(8), rng.uniform(-0.5, 0.5, 8), 0.03, 0.4, segs=3,
                    x=(-1.0, 1.0))
@@ -62,8 +63,8 @@ def test_curves_match_the_float64_light_space_integral(travel):
     in depth."""
     seg = sparse_scene()
     _, maps = maps_of(seg, [travel], 8, 16)
-    axes, origin, cell = (np.asarray(a[0], np.float64) for a in (maps.axes, maps.origin,
-                                                                    maps.cell))
+    axes, origin, cell = (np.asarray(a[0], np.float64) for a in (
+        maps.frame.axes, maps.frame.origin, maps.frame.cell))
     r, mu, mv = 8, 200, 16  # rays per texel across u (across the hairs: u = y) and along v
     iu, iv, su, sv = np.meshgrid(np.arange(r), np.arange(r), (np.arange(mu) + 0.5) / mu,
                                  (np.arange(mv) + 0.5) / mv, indexing="ij")
@@ -96,7 +97,7 @@ def test_compression_keeps_the_total_and_bounds_the_curve():
     _, small = maps_of(seg, [(0.0, 0.0, -1.0)], 8, 2)
     np.testing.assert_allclose(small.trans[..., -1], full.trans[..., -1], atol=1e-5)
     assert np.isfinite(np.asarray(full.depth[..., 2])).all()  # > 2 fragments in every texel
-    zs = np.linspace(0, float(full.cell[0, 2]), 200, dtype=np.float32)
+    zs = np.linspace(0, float(full.frame.cell[0, 2]), 200, dtype=np.float32)
     curve = jax.vmap(jax.vmap(jax.vmap(avsm.curve_at, in_axes=(0, 0, None)),
                               in_axes=(0, 0, None)), in_axes=(None, None, 0))
     a = np.asarray(curve(full.depth[0], full.trans[0], zs))
@@ -115,8 +116,9 @@ def test_lookup_filter_on_a_synthetic_map():
     i, j = np.meshgrid(np.arange(r), np.arange(r), indexing="ij")
     lin = 0.9 - 0.1 * i - 0.05 * j
     maps = avsm.ShadowMaps(
-        axes=jnp.eye(3, dtype=jnp.float32)[None], origin=jnp.zeros((1, 3), jnp.float32),
-        cell=jnp.asarray([[1.0, 1.0, 3.0]], jnp.float32),
+        frame=LightFrame(axes=jnp.eye(3, dtype=jnp.float32)[None],
+                         origin=jnp.zeros((1, 3), jnp.float32),
+                         cell=jnp.asarray([[1.0, 1.0, 3.0]], jnp.float32)),
         depth=jnp.asarray(np.broadcast_to([1.0, 2.0], (1, r, r, 2)), jnp.float32),
         trans=jnp.asarray(np.stack([lin, lin / 2], -1)[None], jnp.float32),
         counts=jnp.zeros((2,), jnp.int32))
@@ -178,7 +180,7 @@ def test_splat_keeps_every_fragment_of_the_whole_grid(travel):
     missed or doubled; 23 depth bits at 16 texels: no merges)."""
     seg = random_segments(40, 7)
     prims, maps = maps_of(seg, [travel], 16, 64)
-    axes, origin, cell = maps.axes[0], maps.origin[0], maps.cell[0]
+    axes, origin, cell = maps.frame.light(0)
     e, iu, iv = np.meshgrid(np.arange(40), np.arange(16), np.arange(16), indexing="ij")
     cov, depth, tr = (np.asarray(a).reshape(40, 16, 16) for a in jax.vmap(
         lambda s, a, b: avsm.segment_fragment(prims, s, axes, origin, cell, a, b))(
@@ -243,7 +245,7 @@ def test_avsm_render_runs_and_stays_close_to_ray_shadows():
     img = out.image
     assert np.isfinite(img).all() and (img >= 0).all()
     assert out.counters["shadow_rays"] == 0 < rays.counters["shadow_rays"]
-    assert out.shadow_volume["bytes"] >= 2 * 64 * 64 * 8 * 8
+    assert out.shadows["bytes"] >= 2 * 64 * 64 * 8 * 8
     np.testing.assert_array_equal(out.alpha, rays.alpha)
     a, b = (np.clip(x.image, 0, 1) for x in (rays, out))
     rms = np.sqrt(np.mean((a - b) ** 2))

@@ -138,7 +138,8 @@ def _request(cache, c, parallel=False):
     px = jnp.arange(8, dtype=jnp.int32)
     args = (scene.tree, scene.prims, jnp.float32(1.0), px, px, jnp.int32(0))
     keys = tuple(compiled.pass_key(f) for f in fns)
-    return cache.passes(fns, keys, [None], args, scene, jnp.zeros(3), parallel=parallel)
+    return cache.passes(fns, keys, [None], args, scene, scene.tree, jnp.zeros(3),
+                        parallel=parallel)
 
 
 def test_the_cache_never_holds_more_than_its_capacity_and_evicts_the_least_recent():

@@ -19,7 +19,7 @@ from hairjax.bench.extremes.renders import measure_render, render_case, render_c
 from hairjax.bench.extremes.scenes import FOV_FAR
 from hairjax.config import LightConfig
 from hairjax.fragments import at as atmod
-from hairjax.renderer.passes import Lights
+from hairjax.geometry.lights import Lights
 
 
 @pytest.mark.parametrize("name", [
@@ -69,14 +69,16 @@ def test_cone_render_deterministic_across_runs_and_tile_sizes():
 
 @functools.partial(jax.jit, static_argnames=("shading",))
 def _passes(tree, prims, lights, points, prim, t, view, shading):
-    """transmittance_pass + shading_pass on one fragment per sample [S] at ``points``."""
-    from hairjax.renderer.passes import shading_pass, transmittance_pass
+    """BVH shadow rays + shading_pass on one fragment per sample [S] at ``points``."""
+    from hairjax.renderer.passes import shading_pass
+    from hairjax.shadows import BvhRays, TransmitOptions
 
     s = points.shape[0]
     pts = points[:, None, None, :]
     ok = jnp.ones((s, 1, 1), bool)
-    trans, _ = transmittance_pass(tree, prims, lights, pts, prim[:, None], ok,
-                                  threshold=THRESHOLD, lanes=LANES, refill_every=4)
+    trans, _ = BvhRays(tree).transmit(prims, lights, points, prim, ok.reshape(-1),
+                                      TransmitOptions(THRESHOLD, LANES, 4))
+    trans = trans[:, None, None, :]
     tau = jax.vmap(prims.tau)(prim)
     at = jax.vmap(lambda z, tt: atmod.at_insert(atmod.at_init(K), z, tt))(t, tau)
     rgb, alpha = shading_pass(prims, lights, shading, view, prim[:, None], (1.0 - tau)[:, None],

@@ -1,6 +1,6 @@
 """The package's rooms import only from their own layer or the layers below it.
 
-geometry < bvh < fragments < traverse < renderer < experiments < cli, on a base of data modules
+geometry < bvh < fragments < traverse < shadows < renderer < experiments < cli, on a base of data modules
 (errors, hair I/O, scenes, config). Read from the source with ``ast``, function-level imports
 included, so a lazy import cannot hide an upward dependency.
 """
@@ -16,15 +16,17 @@ PACKAGE = Path(__file__).resolve().parents[1] / "hairjax"
 
 # Each room (a top-level module or package of hairjax) and its layer, lowest first.
 LAYERS = {
-    "__init__": 0, "errors": 0, "paths": 0, "hair": 0, "hairfile": 0, "scenes": 0,
+    "errors": 0, "paths": 0, "hair": 0, "hairfile": 0, "scenes": 0,
     "config": 0, "scene": 0, "oracle": 0,
     "geometry": 1,
     "bvh": 2,
     "fragments": 3,
     "traverse": 4,
-    "camera": 5, "renderer": 5,
-    "experiments": 6, "bench": 6, "peer": 6,
-    "runtime": 7, "cli": 7,
+    "camera": 5, "shadows": 5,
+    "renderer": 6,
+    "experiments": 7, "bench": 7, "peer": 7,
+    "runtime": 8, "cli": 8, "api": 8,
+    "__init__": 9,  # the public names, each loaded on first use
 }
 
 

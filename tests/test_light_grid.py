@@ -1,4 +1,4 @@
-"""Shadow rays through the light grid (hairjax.traverse.light_grid): every texel's list holds
+"""Shadow rays through the light grid (hairjax.shadows.grid): every texel's list holds
 each segment whose shadow meets it (float64 brute force over all (segment, texel) pairs), and
 the transmittance is the BVH any-hit walk's and the float64 oracle's."""
 
@@ -13,11 +13,11 @@ from test_traverse import E, scene
 from tiny import cfg
 
 from hairjax.errors import ConfigError
+from hairjax.geometry.lights import Lights
 from hairjax.oracle import all_hits_np
 from hairjax.renderer import driver
-from hairjax.renderer.builds import prepare_grid
-from hairjax.renderer.passes import Lights
-from hairjax.traverse import light_grid as lg
+from hairjax.shadows import grid as lg
+from hairjax.shadows.grid import prepare_grid
 from hairjax.traverse.anyhit import shadow_kernel_of
 from hairjax.traverse.closest import FAR
 from hairjax.traverse.pool import run_pool
@@ -89,9 +89,7 @@ def test_lists_hold_every_segment_whose_shadow_meets_the_texel(offset, packed):
     iu, iv = np.meshgrid(np.arange(RES), np.arange(RES), indexing="ij")
     cells = np.stack([iu.ravel(), iv.ravel()], 1).astype(np.float64)  # texel t = iu * R + iv
     for j in range(len(TRAVELS)):
-        axes = np.asarray(g.axes[j], np.float64)
-        origin = np.asarray(g.origin[j], np.float64)
-        cell = np.asarray(g.cell[j], np.float64)
+        axes, origin, cell = (np.asarray(a, np.float64) for a in g.frame.light(j))
         start = np.asarray(g.start[j])
         prim, near_e = np.asarray(g.prim[j]), np.asarray(g.near[j])
         assert np.isfinite(near_e[: start[-1]]).all() and np.isinf(near_e[start[-1]:]).all()
@@ -237,9 +235,9 @@ def test_grid_render_is_the_bvh_render_and_errors():
     assert got.counters["shadow_node_tests"] == 0 < bvh.counters["shadow_node_tests"]
     assert got.counters["shadow_rays"] == bvh.counters["shadow_rays"]
     counts = lg.count_entries_at(scene_.prims, scene_.lights, jnp.asarray(lg.RESOLUTIONS))
-    assert got.shadow_volume["resolution"] == lg.auto_resolution(
+    assert got.shadows["resolution"] == lg.auto_resolution(
         np.asarray(counts), scene_.prims.p0.shape[0])
-    assert got.shadow_volume["bytes"] > 0 and bvh.shadow_volume["bytes"] == 0
+    assert got.shadows["bytes"] > 0 and bvh.shadows["bytes"] == 0
     from hairjax.config import config_from_dict
 
     raw = {"name": "p", "scene": {"procedural": "straight", "scale": 0.02},

@@ -72,7 +72,8 @@ def test_no_self_shadowing_acne():
 
     from hairjax.camera import pixel_samples
     from hairjax.config import LightConfig
-    from hairjax.renderer.passes import Lights
+    from hairjax.geometry.lights import Lights
+    from hairjax.shadows import BvhRays, TransmitOptions
 
     c = cfg(bvh="aabb")
     sc = scene("aabb")
@@ -83,8 +84,8 @@ def test_no_self_shadowing_acne():
                   jnp.int32(rate), jnp.int32(0))
     behind = Lights.from_config([LightConfig(kind="point",
                                              position=tuple(float(v) for v in sc.camera.position))])
-    trans, _ = stages.transmit(sc.tree, sc.prims, behind, frags, threshold=0.05,
-                                     lanes=128, refill_every=4)
+    trans, _ = stages.transmit(BvhRays(sc.tree), sc.prims, behind, frags,
+                               opts=TransmitOptions(threshold=0.05, lanes=128, refill_every=4))
     first = np.asarray(trans)[:, 0, 0, 0]
     hit = np.asarray(frags.frag_prim)[:, 0] >= 0
     assert hit.sum() > 100

@@ -9,7 +9,7 @@ from hairjax.renderer.result import RenderResult, Status
 
 # The JSON keys the CLI and the experiment cache write, in this order (before "config").
 META_KEYS = ["timings", "counters", "status", "rays_per_second", "total_rays_per_second", "tiles",
-             "shadow_volume", "devices", "tile_pixels", "tile_samples", "bvh", "strands"]
+             "shadows", "devices", "tile_pixels", "tile_samples", "bvh", "strands"]
 
 
 def result(overflow=0, culled=0):
@@ -23,7 +23,7 @@ def result(overflow=0, culled=0):
         rays_per_second=48.0,
         total_rays_per_second=51.0,
         tiles=1,
-        shadow_volume={"compile": 0.0, "build": 0.0, "bytes": 0},
+        shadows={"kind": "bvh", "compile": 0.0, "build": 0.0, "bytes": 0, "resolution": 0},
         devices=1,
         tile_pixels=12,
         tile_samples=48,

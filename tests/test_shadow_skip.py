@@ -17,6 +17,7 @@ import pytest
 from hairjax.camera import pixel_samples
 from hairjax.config import config_from_dict
 from hairjax.renderer import driver, stages, tiles
+from hairjax.shadows import BvhRays, TransmitOptions
 
 BASE = {
     "name": "skip",
@@ -52,9 +53,8 @@ def passes(c, s, min_weight):
     frags = trace(s.tree, s.prims, s.camera, *pixel_samples(ids % c.image.width,
                                                             ids // c.image.width, r.rate),
                   jnp.int32(r.rate), jnp.int32(r.seed))
-    trans, counts = stages.transmit(
-        s.tree, s.prims, s.lights, frags, threshold=r.shadow_threshold, lanes=r.lanes,
-        refill_every=r.refill_every, min_weight=min_weight)
+    opts = dataclasses.replace(TransmitOptions.of(r), min_weight=min_weight)
+    trans, counts = stages.transmit(BvhRays(s.tree), s.prims, s.lights, frags, opts=opts)
     rgb, alpha = stages.shade(s.prims, s.lights, frags, trans,
                                jnp.asarray(c.image.background, jnp.float32),
                                shading=c.shading)

@@ -14,10 +14,11 @@ from tiny import BASE, cfg
 from hairjax import oracle
 from hairjax.config import LightConfig, config_from_dict
 from hairjax.errors import ConfigError
+from hairjax.geometry.lights import Lights
 from hairjax.hair import Segments
-from hairjax.renderer import builds, driver
-from hairjax.renderer import volume_shadows as vs
-from hairjax.renderer.passes import Lights
+from hairjax.renderer import driver
+from hairjax.shadows import TransmitOptions, builds
+from hairjax.shadows import volume as vs
 from hairjax.traverse.prims import Prims
 
 
@@ -59,13 +60,13 @@ def volume_trans(seg, travel, pts, prim, n, ok=None):
     p = len(pts)
     ok = np.ones(p, bool) if ok is None else ok
     pts, prim, ok = pad_rows(pts, prim, ok, LOOKUP_ROWS)
-    tr, counts = jax.jit(vs.volume_transmittance_pass)(
-        vol, prims, jnp.asarray(pts, jnp.float32)[:, None, None, :],
-        jnp.asarray(prim, jnp.int32)[:, None], jnp.asarray(ok)[:, None, None])
-    assert tr.shape == (LOOKUP_ROWS, 1, 1, len(travel)) and tr.dtype == jnp.float32
+    tr, counts = jax.jit(vol.transmit, static_argnames=("opts",))(
+        prims, None, jnp.asarray(pts, jnp.float32), jnp.asarray(prim, jnp.int32),
+        jnp.asarray(ok), opts=TransmitOptions())
+    assert tr.shape == (LOOKUP_ROWS, len(travel)) and tr.dtype == jnp.float32
     assert not np.asarray(counts).any()  # no shadow rays
     assert (np.asarray(tr)[p:] == 0).all()  # invalid points: 0
-    return np.asarray(tr)[:p, 0, 0, :]
+    return np.asarray(tr)[:p]
 
 
 def oracle_trans(seg, travel, pts):
@@ -182,12 +183,12 @@ def test_volume_render_runs_and_stays_close_to_ray_shadows():
     cached = len(builds._BUILDS)
     vol = driver.render(cfg(shadows="volume", shadow_grid=32), scene())
     again = driver.render(cfg(shadows="volume", shadow_grid=32), scene())
-    assert len(builds._BUILDS) <= cached + 1 and again.shadow_volume["compile"] < 1.0
+    assert len(builds._BUILDS) <= cached + 1 and again.shadows["compile"] < 1.0
     np.testing.assert_array_equal(vol.image, again.image)
     img = vol.image
     assert np.isfinite(img).all() and (img >= 0).all()
     assert vol.counters["shadow_rays"] == 0 < rays.counters["shadow_rays"]
-    assert vol.shadow_volume["bytes"] > 32 * 32 * 33 * 4
+    assert vol.shadows["bytes"] > 32 * 32 * 33 * 4
     np.testing.assert_array_equal(vol.alpha, rays.alpha)
     a, b = (np.clip(x.image, 0, 1) for x in (rays, vol))
     rms = np.sqrt(np.mean((a - b) ** 2))

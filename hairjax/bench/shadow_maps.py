@@ -29,14 +29,14 @@ from hairjax.bench import host_devices
 from hairjax.bench.cone import reference_cache
 from hairjax.config import load_config
 from hairjax.experiments.runner import rms_percent
-from hairjax.renderer import avsm_build
 from hairjax.renderer.driver import prepare, render
+from hairjax.shadows import avsm_build
 
 
 def _run(cfg, scene, repeat):
     outs = [render(cfg, scene) for _ in range(repeat + 1)][1:]  # the first compiles
     trans = statistics.median(o.timings["transmittance"] for o in outs)
-    build = statistics.median(o.shadow_volume["build"] for o in outs)
+    build = statistics.median(o.shadows["build"] for o in outs)
     return outs[-1], trans, build
 
 
@@ -113,7 +113,7 @@ def main(argv=None) -> int:
         print(f"| {label} | {rms_percent(out.image, ref_image):.2f} | {bias:+.3f} | "
               f"{coarse:.2f} | {t:.3f} | "
               f"{t / t_rays:.2f} | {build:.3f} | {t - build:.3f} | {vis} | "
-              f"{out.shadow_volume['bytes'] / 2**20:.1f} |", flush=True)
+              f"{out.shadows['bytes'] / 2**20:.1f} |", flush=True)
     return 0
 
 

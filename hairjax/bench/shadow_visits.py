@@ -25,9 +25,9 @@ import numpy as np
 
 from hairjax.config import load_config
 from hairjax.renderer import stages
-from hairjax.renderer.driver import prepare
-from hairjax.renderer.passes import shadow_queue
-from hairjax.renderer.tiles import sample_ids, tile_order, tile_pixels, tile_samples
+from hairjax.renderer.driver import prepare, trace_args
+from hairjax.renderer.tiles import plan_tiles, tiles
+from hairjax.shadows.rays import shadow_queue
 from hairjax.traverse import visits
 from hairjax.traverse.pool import run_pool
 
@@ -37,8 +37,10 @@ from hairjax.traverse.pool import run_pool
 def count_pass(tree, prims, lights, frags, depth, *, dmax, threshold, lanes, refill_every,
                min_weight):
     """Summed counters of one tile's shadow rays (``visits.shadow_visit_kernel``)."""
-    ok = stages.shadow_points(frags, min_weight)
-    ray_of, _, num, cap = shadow_queue(lights, frags.points, jnp.maximum(frags.frag_prim, 0), ok)
+    s, k, q, _ = frags.points.shape
+    ok = stages.shadow_points(frags, min_weight).reshape(-1)
+    prim = jnp.broadcast_to(jnp.maximum(frags.frag_prim, 0)[:, :, None], (s, k, q)).reshape(-1)
+    ray_of, _, num, cap = shadow_queue(lights, frags.points.reshape(-1, 3), prim, ok)
     kern = visits.shadow_visit_kernel(tree, prims, ray_of, depth, dmax, threshold=threshold)
     res, _ = run_pool(kern, num, cap, lanes=lanes, refill_every=refill_every)
     live = jnp.arange(cap) < num
@@ -51,22 +53,13 @@ def count_pass(tree, prims, lights, frags, depth, *, dmax, threshold, lanes, ref
 def count_visits(cfg, scene) -> dict:
     """The counters summed over all tiles of ``cfg``'s render (``count_pass``)."""
     r = cfg.render
-    spp = r.rate * r.rate
     trace, ppf = stages.trace_fn(cfg, False)
     trace = jax.jit(trace)
-    total = cfg.image.width * cfg.image.height
-    per_tile = tile_pixels(cfg, spp, ppf, 1, total=total)
-    capacity = tile_samples(cfg, per_tile, spp, ppf, 1)
     depth = visits.node_depths(scene.tree)
     dmax = int(depth.max()) + 1
     sums = None
-    for start in range(0, total, per_tile):
-        ids, _ = tile_order(start, per_tile, total, 1)
-        pix, sub = sample_ids(ids, spp, capacity, 1)
-        px = jnp.asarray(np.where(pix >= 0, pix % cfg.image.width, -1), jnp.int32)
-        py = jnp.asarray(np.maximum(pix, 0) // cfg.image.width, jnp.int32)
-        frags = trace(scene.tree, scene.prims, scene.camera, px, py, jnp.asarray(sub),
-                      jnp.int32(r.rate), jnp.int32(r.seed))
+    for tile in tiles(plan_tiles(cfg, ppf)):
+        frags = trace(*trace_args(scene, tile, cfg))
         got = count_pass(scene.tree, scene.prims, scene.lights, frags, jnp.asarray(depth),
                          dmax=dmax, threshold=r.shadow_threshold, lanes=r.lanes,
                          refill_every=r.refill_every, min_weight=r.shadow_min_weight)

@@ -9,7 +9,7 @@ The walks (``--walks``, comma-separated; every one gives the same hits):
              tested only when the ray enters the leaf's AABB
     ungated  the same walk testing the cylinder of every leaf it reaches (``leaf_box=False``,
              the walk before the gate; ``tests/test_shadow_visits.py``)
-    grid     the light grid (``traverse.light_grid``, ``render.shadow_rays = "grid"``) at its
+    grid     the light grid (``shadows.grid``, ``render.shadow_rays = "grid"``) at its
              automatic resolution; ``gridN``: at N texels per axis. Its build (once per render,
              transmittance time in a render) is timed apart and added in the speedup.
 
@@ -31,6 +31,7 @@ straight.hair jobs render at --size (default 256) with the default job's cone 2x
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import statistics
@@ -39,20 +40,17 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
+from hairjax import shadows
 from hairjax.bench import ROOT, host_devices
 from hairjax.config import load_config
 from hairjax.errors import ConfigError, HairjaxError
 from hairjax.experiments.experiment import git_commit
 from hairjax.renderer import stages
-from hairjax.renderer.builds import prepare_grid
-from hairjax.renderer.driver import prepare
-from hairjax.renderer.fragments import Capacities
-from hairjax.renderer.passes import shadow_queue, shadow_rays_kernel
-from hairjax.renderer.tiles import sample_ids, tile_order, tile_pixels, tile_samples
-from hairjax.traverse.pool import run_pool
+from hairjax.renderer.driver import prepare, spread_pass, trace_args
+from hairjax.renderer.tiles import plan_tiles, tiles
+from hairjax.shadows import BvhRays, SourceInfo, TransmitOptions
 
 JOBS = {
     "default": ("configs/default.toml", []),
@@ -62,23 +60,6 @@ JOBS = {
     "curly": ("configs/default.toml", ['scene.procedural="curly"']),
     "wavy": ("configs/default.toml", ['scene.procedural="wavy"']),
 }
-
-
-def walk_pass(src, prims, lights, frags, *, leaf_box, threshold, lanes, refill_every,
-              min_weight):
-    """The driver's transmittance stage (``stages.transmit``) on ``src``, a BVH (its walk's gate
-    chosen by ``leaf_box``) or a ``LightGrid``: (transmittance [cap], counts [4]: node box
-    tests, cylinder tests, rays, pool steps)."""
-    ok = stages.shadow_points(frags, min_weight)
-    ray_of, idx, num, cap = shadow_queue(lights, frags.points, jnp.maximum(frags.frag_prim, 0),
-                                         ok)
-    kern = shadow_rays_kernel(src, prims, lights, ray_of, idx, threshold=threshold,
-                              leaf_box=leaf_box)
-    res, steps = run_pool(kern, num, cap, lanes=lanes, refill_every=refill_every)
-    live = jnp.arange(cap) < num
-    tests = jnp.sum(jnp.where(live[:, None], res["tests"], 0), axis=0)
-    trans = jnp.where(live, res["trans"], 0.0)
-    return trans, jnp.concatenate([tests, num[None], jnp.asarray(steps, jnp.int32)[None]])
 
 
 def parse_walks(text):
@@ -98,57 +79,36 @@ def parse_walks(text):
     return out
 
 
-def spread_pass(fn, devices):
-    """``fn`` split over ``devices`` by sample, the scene replicated (the driver's ``_spread``)."""
-    if len(devices) == 1:
-        return jax.jit(fn)
-    from jax.sharding import Mesh
-    from jax.sharding import PartitionSpec as P
-
-    mesh = Mesh(np.array(devices), ("d",))
-    rep, split = P(), P("d")
-    return jax.jit(jax.shard_map(fn, mesh=mesh, in_specs=(rep, rep, rep, split),
-                                 out_specs=(split, split), check_vma=False))
-
-
 def trace_tiles(cfg, scene, devices):
-    """The fragments of every tile of ``cfg``'s render (the driver's tiling and trace pass)."""
-    r = cfg.render
-    spp = r.rate * r.rate
+    """The fragments of every tile of ``cfg``'s render (the driver's tiles and trace pass)."""
     trace, ppf = stages.trace_fn(cfg, False)
-    trace = jax.jit(trace)
-    nd = len(devices)
-    total = cfg.image.width * cfg.image.height
-    per_tile = tile_pixels(cfg, spp, ppf, nd, total=total)
-    capacity = tile_samples(cfg, per_tile, spp, ppf, nd)
-    tiles = []
-    for start in range(0, total, per_tile):
-        ids, _ = tile_order(start, per_tile, total, nd)
-        pix, sub = sample_ids(ids, spp, capacity, nd)
-        px = jnp.asarray(np.where(pix >= 0, pix % cfg.image.width, -1), jnp.int32)
-        py = jnp.asarray(np.maximum(pix, 0) // cfg.image.width, jnp.int32)
-        tiles.append(jax.block_until_ready(trace(scene.tree, scene.prims, scene.camera, px, py,
-                                                 jnp.asarray(sub), jnp.int32(r.rate),
-                                                 jnp.int32(r.seed))))
-    return tiles
+    trace = jax.jit(spread_pass("trace", trace, devices))
+    return [jax.block_until_ready(trace(*trace_args(scene, tile, cfg)))
+            for tile in tiles(plan_tiles(cfg, ppf, len(devices)))]
+
+
+def walk_source(walk, resolution, scene, cfg):
+    """(source, SourceInfo) of one ``--walks`` entry: the BVH, gated or not, or a light grid."""
+    if resolution is None:
+        return BvhRays(scene.tree, leaf_box=walk != "ungated"), SourceInfo("bvh")
+    render = dataclasses.replace(cfg.render, light_grid=resolution)
+    return shadows.prepare("grid", scene.tree, scene.prims, scene.lights, render)
 
 
 def run_job(name, cfg, repeat, log, walks=(("bvh", None), ("grid", 0))):
     devices = jax.devices()
     scene = prepare(cfg)
-    r, cap = cfg.render, Capacities.of(cfg)
-    tiles = trace_tiles(cfg, scene, devices)
+    r = cfg.render
+    frags = trace_tiles(cfg, scene, devices)
     args = (scene.prims, scene.lights)
+    # the driver's transmittance stage, spread as the driver spreads it
+    fn = jax.jit(spread_pass("transmittance", functools.partial(
+        stages.transmit, opts=TransmitOptions.of(r)), devices))
     out = {}
     for walk, res_ in walks:  # build, compile (and check) once, outside the timings
-        src, built = scene.tree, {}
-        if res_ is not None:
-            src, built = prepare_grid(scene.prims, scene.lights, res_, r.memory_budget_mb)
-        fn = spread_pass(functools.partial(
-            walk_pass, leaf_box=walk != "ungated", threshold=r.shadow_threshold, lanes=cap.lanes,
-            refill_every=cap.refill_every, min_weight=r.shadow_min_weight), devices)
-        res = [jax.block_until_ready(fn(src, *args, t)) for t in tiles]
-        out[walk] = {"fn": fn, "src": src, "built": built,
+        src, built = walk_source(walk, res_, scene, cfg)
+        res = [jax.block_until_ready(fn(src, *args, t)) for t in frags]
+        out[walk] = {"src": src, "built": built,
                      "trans": [np.asarray(a) for a, _ in res],
                      # [4] per device, concatenated by shard_map: summed over tiles and devices
                      "counts": np.sum([np.asarray(c, np.int64).reshape(-1, 4) for _, c in res],
@@ -156,8 +116,8 @@ def run_job(name, cfg, repeat, log, walks=(("bvh", None), ("grid", 0))):
     for _ in range(repeat):
         for w in out.values():  # alternating, so that the machine's drift hits every walk
             t0 = time.perf_counter()
-            for t in tiles:
-                jax.block_until_ready(w["fn"](w["src"], *args, t))
+            for t in frags:
+                jax.block_until_ready(fn(w["src"], *args, t))
             w["seconds"].append(time.perf_counter() - t0)
     row = {"job": name, "segments": scene.bvh["leaves"], "size": cfg.image.width,
            "method": r.method, "rate": r.rate, "walks": {}}
@@ -165,13 +125,13 @@ def run_job(name, cfg, repeat, log, walks=(("bvh", None), ("grid", 0))):
     for walk, w in out.items():
         c, s = w["counts"], w["seconds"]
         rays = max(int(c[2]), 1)
-        build = w["built"].get("build", 0.0)
+        build = w["built"].build
         row["walks"][walk] = {
             "rays": int(c[2]), "visits_per_ray": c[0] / rays, "cylinder_tests_per_ray": c[1] / rays,
             "pool_steps": int(c[3]), "seconds": statistics.median(s), "min": min(s),
             "max": max(s), "all": s, "build": build,
-            "resolution": w["built"].get("resolution"),
-            "mib": w["src"].nbytes() / 2**20 if w["built"] else 0.0,
+            "resolution": w["built"].resolution or None,
+            "mib": w["src"].nbytes() / 2**20,
             "speedup": statistics.median(base["seconds"]) / max(statistics.median(s) + build,
                                                                 1e-9),
             "max_trans_diff": max(float(np.max(np.abs(a - b), initial=0.0))

@@ -66,8 +66,8 @@ def run_one(cfg, scene, label, log, repeat):
            "trace": tm["trace"], "transmittance": tm["transmittance"], "shading": tm["shading"],
            "total": tm["total"], "compile": tm["compile"],
            "shadow_rays": out.counters["shadow_rays"],
-           "volume_build": out.shadow_volume["build"],
-           "volume_mib": out.shadow_volume["bytes"] / 2**20}
+           "volume_build": out.shadows["build"],
+           "volume_mib": out.shadows["bytes"] / 2**20}
     log(f"# {label}: trace {tm['trace']:.2f} s, transmittance {tm['transmittance']:.2f} s, "
         f"shading {tm['shading']:.2f} s (+{tm['compile']:.1f} s compile)")
     return row, out.image

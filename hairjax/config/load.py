@@ -20,6 +20,7 @@ from hairjax.config.overrides import with_overrides
 from hairjax.config.schema import (
     DATA_PREFIXES,
     DEFAULT_LIGHTS,
+    DIRECTIONAL_ONLY,
     SECTIONS,
     TOP_KEYS,
     Config,
@@ -80,18 +81,15 @@ def _resolve(raw: dict, ctx: Context, base_dir: Path, default_name: str) -> Conf
         if not isinstance(raw["lights"], list) or not 1 <= len(raw["lights"]) <= 16:
             raise ctx.error("lights", "must be an array of 1..16 tables", raw["lights"])
         lights = tuple(_light(x, f"lights.{i}.", ctx) for i, x in enumerate(raw["lights"]))
-    if r.shadows in ("volume", "avsm"):  # light-space grids are orthographic: directional only
+    cfg = Config(name=name, output=top.output, scene=s, camera=c, image=sec["image"], render=r,
+                 lights=lights, shading=sec["shading"])
+    if cfg.shadow_source in DIRECTIONAL_ONLY:  # light-space grids are orthographic
+        key, other = (("shadow_rays", "bvh") if r.shadows == "rays" else ("shadows", "rays"))
         for i, lt in enumerate(lights):
             if lt.kind != "directional":
-                raise ctx.error(f"lights.{i}.kind", f'render.shadows = "{r.shadows}" needs '
-                                'directional lights (use shadows = "rays")', lt.kind)
-    if r.shadows == "rays" and r.shadow_rays == "grid":
-        for i, lt in enumerate(lights):
-            if lt.kind != "directional":
-                raise ctx.error(f"lights.{i}.kind", 'render.shadow_rays = "grid" needs '
-                                'directional lights (use shadow_rays = "bvh")', lt.kind)
-    return Config(name=name, output=top.output, scene=s, camera=c, image=sec["image"], render=r,
-                  lights=lights, shading=sec["shading"])
+                raise ctx.error(f"lights.{i}.kind", f'render.{key} = "{getattr(r, key)}" needs '
+                                f'directional lights (use {key} = "{other}")', lt.kind)
+    return cfg
 
 
 def _light(raw: Any, prefix: str, ctx: Context) -> LightConfig:

@@ -250,6 +250,14 @@ class Config:
     lights: tuple[LightConfig, ...] = DEFAULT_LIGHTS
     shading: ShadingConfig = ShadingConfig()
 
+    @property
+    def shadow_source(self) -> str:
+        """The light-transmittance source this config renders with (``hairjax.shadows``), the
+        one rule over ``render.shadows`` and ``render.shadow_rays``: "volume" or "avsm" (a
+        shadow map), else the shadow rays' walk, "bvh" or "grid"."""
+        r = self.render
+        return r.shadows if r.shadows != "rays" else r.shadow_rays
+
     def to_dict(self) -> dict:
         """The full resolved config as plain JSON-able data (``config_from_dict`` inverts it)."""
         return plain(dataclasses.asdict(self))
@@ -272,3 +280,5 @@ class Config:
 SECTIONS = {"scene": SceneConfig, "camera": CameraConfig, "image": ImageConfig,
             "render": RenderConfig, "shading": ShadingConfig}
 TOP_KEYS = ("name", "output", "lights", *SECTIONS)
+# Shadow sources laid out in light space: orthographic, so directional lights only.
+DIRECTIONAL_ONLY = ("grid", "volume", "avsm")

@@ -125,11 +125,12 @@ class PassCache:
                 self._entries.popitem(last=False)
                 self._evictions += 1
 
-    def passes(self, fns, keys, devices, args, scene, background, *, parallel=None):
+    def passes(self, fns, keys, devices, args, scene, source, background, *, parallel=None):
         """{"trace", "transmittance", "shading"} compiled for these inputs.
 
         ``fns``: the three pass functions as they run (possibly spread over ``devices``);
-        ``keys``: their ``pass_key`` (of the unspread partials). Each pass is looked up on its
+        ``keys``: their ``pass_key`` (of the unspread partials); ``source``: the transmittance
+        pass's light-transmittance source (``hairjax.shadows``). Each pass is looked up on its
         own. The missing ones are lowered in order on this thread (each one's input shapes
         are the previous one's outputs; tracing needs the GIL) and compiled; with ``parallel``
         (default ``PARALLEL_COMPILE``) each is handed to a worker thread as soon as it is
@@ -165,7 +166,7 @@ class PassCache:
         try:
             frags = shapes_of(step("trace", trace, keys[0], args))
             trans = shapes_of(step("transmittance", transmit, keys[1],
-                                   (scene.tree, scene.prims, scene.lights, frags)))
+                                   (source, scene.prims, scene.lights, frags)))
             step("shading", shade, keys[2],
                  (scene.prims, scene.lights, frags, trans[0], background))
             for name, (key, job) in todo.items():

@@ -9,7 +9,6 @@ is reported apart from the render time (``timings.compile``).
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import time
 
@@ -17,52 +16,45 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hairjax import shadows
 from hairjax.config import Config
 from hairjax.renderer import compiled as compiled_passes
 from hairjax.renderer import stages
-from hairjax.renderer.avsm_build import prepare_maps
-from hairjax.renderer.builds import prepare_grid
-from hairjax.renderer.fragments import Capacities
 from hairjax.renderer.prepare import Scene, prepare
 from hairjax.renderer.result import RenderResult, Status
-from hairjax.renderer.tiles import (
-    pixel_mean,
-    pixel_rows,
-    sample_ids,
-    tile_order,
-    tile_pixels,
-    tile_samples,
-)
-from hairjax.renderer.volume_shadows import prepare_volumes
+from hairjax.renderer.tiles import Tile, pixel_mean, pixel_rows, plan_tiles, tiles
+from hairjax.shadows import TransmitOptions
 
 # prepare and Scene are part of the entry point (prepare once, render many configs of it),
 # RenderResult and Status what it returns.
-__all__ = ["RenderResult", "Scene", "Status", "compile_stats", "prepare", "render"]
+__all__ = ["RenderResult", "Scene", "Status", "compile_stats", "prepare", "render",
+           "spread_pass", "trace_args"]
 
 
-def _spread(trace, transmit, shade, devices):
-    """The three passes split over ``devices`` by pixel (``shard_map``), the scene replicated.
+def _specs():
+    from jax.sharding import PartitionSpec as P
+
+    rep, split = P(), P("d")
+    return {"trace": ((rep, rep, rep, split, split, split, rep, rep), split),
+            "transmittance": ((rep, rep, rep, split), (split, split)),
+            "shading": ((rep, rep, split, split, rep), (split, split))}
+
+
+def spread_pass(name, fn, devices):
+    """Pass ``name`` ("trace", "transmittance" or "shading") split over ``devices`` by sample
+    (``shard_map``), the scene replicated.
 
     On a CPU, XLA runs one computation of this kind on one core; one host device per core
     (``--xla_force_host_platform_device_count``, set by the CLI) each with its own lane pool
     uses them all, and the same code spreads a tile over several GPUs or TPUs.
     """
     if len(devices) == 1:
-        return trace, transmit, shade
+        return fn
     from jax.sharding import Mesh
-    from jax.sharding import PartitionSpec as P
 
+    ins, outs = _specs()[name]
     mesh = Mesh(np.array(devices), ("d",))
-    rep, split = P(), P("d")
-
-    def spread(fn, ins, outs):
-        return jax.shard_map(fn, mesh=mesh, in_specs=ins, out_specs=outs, check_vma=False)
-
-    return (
-        spread(trace, (rep, rep, rep, split, split, split, rep, rep), split),
-        spread(transmit, (rep, rep, rep, split), (split, split)),
-        spread(shade, (rep, rep, split, split, rep), (split, split)),
-    )
+    return jax.shard_map(fn, mesh=mesh, in_specs=ins, out_specs=outs, check_vma=False)
 
 
 def compile_stats() -> dict:
@@ -88,6 +80,12 @@ class _Clock:
         return out
 
 
+def trace_args(scene: Scene, tile: Tile, cfg: Config) -> tuple:
+    """The trace pass's inputs for one tile: (tree, prims, camera, px, py, sub, rate, seed)."""
+    return (scene.tree, scene.prims, scene.camera, tile.px, tile.py, tile.sub,
+            jnp.int32(cfg.render.rate), jnp.int32(cfg.render.seed))
+
+
 def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=False,
            pixels=None) -> RenderResult:
     """Render ``cfg``: the image [H, W, 3] linear, alpha [H, W], per-pixel test counts
@@ -104,87 +102,58 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
         scene = prepare(cfg)
         t_prepare = time.perf_counter() - t_start
     r = cfg.render
-    spp = r.rate * r.rate
     trace, points_per_fragment = stages.trace_fn(cfg, plain)
-    width, height = cfg.image.width, cfg.image.height
-    frame_ids = None if pixels is None else np.asarray(pixels, np.int64).reshape(-1)
-    if frame_ids is not None and (frame_ids.size == 0 or frame_ids.min() < 0
-                                  or frame_ids.max() >= width * height):
-        raise ValueError(f"render: pixels must be a non-empty array of ids in [0, "
-                         f"{width * height})")
-    total = width * height if frame_ids is None else frame_ids.size
     devices = jax.devices()
-    per_tile = tile_pixels(cfg, spp, points_per_fragment, len(devices), total=total)
-    capacity = tile_samples(cfg, per_tile, spp, points_per_fragment, len(devices))
-    starts = list(range(0, total, per_tile))
+    plan = plan_tiles(cfg, points_per_fragment, len(devices), pixels)
     background = jnp.asarray(cfg.image.background, jnp.float32)
-    cap = Capacities.of(cfg)
-    transmit = functools.partial(stages.transmit, threshold=r.shadow_threshold, lanes=cap.lanes,
-                                 refill_every=cap.refill_every, min_weight=r.shadow_min_weight)
-    # The transmittance pass's first input: the BVH for shadow rays, or a light grid for them,
-    # or the shadow maps, built here once per render (not per tile); their build counts as
-    # transmittance time.
-    shadow_src, vol_times = scene.tree, {"compile": 0.0, "build": 0.0}
-    if r.shadows == "volume":
-        transmit = stages.volume_transmit
-        shadow_src, vol_times = prepare_volumes(scene.prims, scene.lights, r.shadow_grid)
-    elif r.shadows == "rays" and r.shadow_rays == "grid":  # the same hits, found by a grid
-        shadow_src, vol_times = prepare_grid(scene.prims, scene.lights, r.light_grid,
-                                             r.memory_budget_mb)
-    elif r.shadows == "avsm":
-        transmit = functools.partial(stages.avsm_transmit, min_weight=r.shadow_min_weight)
-        shadow_src, vol_times = prepare_maps(scene.prims, scene.lights,
-                                             r.avsm_resolution, r.avsm_nodes)
-    # the pass cache lowers the transmittance pass on ``scene.tree``: hand it the source instead
-    lowered_scene = dataclasses.replace(scene, tree=shadow_src)
+    # The transmittance pass's source (the BVH, a light grid or a shadow map), built here once
+    # per render, not per tile: its build counts as transmittance time.
+    source, info = shadows.prepare(cfg.shadow_source, scene.tree, scene.prims, scene.lights, r)
+    transmit = functools.partial(stages.transmit, opts=TransmitOptions.of(r))
     shade = functools.partial(stages.shade, shading=cfg.shading)
     keys = tuple(compiled_passes.pass_key(f) for f in (trace, transmit, shade))
-    trace, transmit, shade = _spread(trace, transmit, shade, devices)
+    trace, transmit, shade = (spread_pass(n, f, devices) for n, f in (
+        ("trace", trace), ("transmittance", transmit), ("shading", shade)))
 
+    total, spp = plan.total, plan.samples_per_pixel
     image = np.zeros((total, 3), np.float32)
     alpha = np.zeros((total,), np.float32)
     tests = np.zeros((total, 2), np.int64)
-    shadow_tests = np.zeros((3,), np.int64)
+    shadow_tests = np.zeros((len(shadows.COUNTS),), np.int64)
     overflow = 0
     culled = 0
     clock = _Clock()
-    clock.times["transmittance"] += vol_times["build"]
+    clock.times["transmittance"] += info.build
     compiled = None
-    t_compile = vol_times["compile"]
+    t_compile = info.compile
     rows = functools.partial(pixel_rows, samples_per_pixel=spp, devices=len(devices),
-                             pixels=per_tile)
-    bar = _progress(len(starts), progress, f"{cfg.name} {r.method} {r.rate}x{r.rate}")
-    for start in starts:
-        ids, real = tile_order(start, per_tile, total, len(devices))
-        pix, sub = sample_ids(ids if frame_ids is None else frame_ids[ids], spp, capacity,
-                              len(devices))
-        px = jnp.asarray(np.where(pix >= 0, pix % width, -1), jnp.int32)
-        py = jnp.asarray(np.maximum(pix, 0) // width, jnp.int32)
-        args = (scene.tree, scene.prims, scene.camera, px, py, jnp.asarray(sub), jnp.int32(r.rate),
-                jnp.int32(r.seed))
+                             pixels=plan.per_tile)
+    bar = _progress(len(plan), progress, f"{cfg.name} {r.method} {r.rate}x{r.rate}")
+    for tile in tiles(plan):
+        args = trace_args(scene, tile, cfg)
         if compiled is None:
             t0 = time.perf_counter()
             compiled = compiled_passes.CACHE.passes((trace, transmit, shade), keys, devices,
-                                                    args, lowered_scene, background)
+                                                    args, scene, source, background)
             t_compile += time.perf_counter() - t0
         frags = clock.run("trace", compiled["trace"], *args)
-        trans, stests = clock.run("transmittance", compiled["transmittance"], shadow_src,
+        trans, stests = clock.run("transmittance", compiled["transmittance"], source,
                                   scene.prims, scene.lights, frags)
         rgb, a = clock.run("shading", compiled["shading"], scene.prims, scene.lights, frags,
                            trans, background)
-        sl = ids[real]
-        image[sl] = pixel_mean(rows(rgb))[real]
-        alpha[sl] = pixel_mean(rows(a))[real]
-        tests[sl] = rows(frags.tests).sum(axis=1)[real]
-        overflow += int((rows(frags.overflow)[real] > 0).sum())
-        culled += int((rows(frags.culled_full)[real] > 0).sum())
+        sl = tile.ids[tile.real]
+        image[sl] = pixel_mean(rows(rgb))[tile.real]
+        alpha[sl] = pixel_mean(rows(a))[tile.real]
+        tests[sl] = rows(frags.tests).sum(axis=1)[tile.real]
+        overflow += int((rows(frags.overflow)[tile.real] > 0).sum())
+        culled += int((rows(frags.culled_full)[tile.real] > 0).sum())
         # (padded pixels of the last tile count twice here: negligible for a total)
-        shadow_tests += np.asarray(stests).reshape(-1, 3).sum(axis=0)
+        shadow_tests += np.asarray(stests).reshape(-1, len(shadows.COUNTS)).sum(axis=0)
         bar.update(1)
     bar.close()
     seconds = sum(clock.times.values())
     samples = total * spp
-    shape = (height, width) if frame_ids is None else (total,)
+    shape = (cfg.image.height, cfg.image.width) if pixels is None else (total,)
     return RenderResult(
         image=image.reshape(*shape, 3),
         alpha=alpha.reshape(shape),
@@ -203,12 +172,11 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
         rays_per_second=samples / max(clock.times["trace"], 1e-9),
         total_rays_per_second=(samples + int(shadow_tests[2]))
         / max(clock.times["trace"] + clock.times["transmittance"], 1e-9),
-        tiles=len(starts),
-        shadow_volume={**vol_times,
-                       "bytes": 0 if shadow_src is scene.tree else shadow_src.nbytes()},
+        tiles=len(plan),
+        shadows=info.to_dict(),
         devices=len(devices),
-        tile_pixels=per_tile,
-        tile_samples=capacity,
+        tile_pixels=plan.per_tile,
+        tile_samples=plan.capacity,
         bvh=scene.bvh,
         strands=scene.num_strands,
     )

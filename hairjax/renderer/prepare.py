@@ -7,16 +7,13 @@ builds one per scene and BVH variant and renders every rate and method of it.
 from __future__ import annotations
 
 import dataclasses
-import time
 
-import jax
-
-from hairjax.bvh import build as bvh_build
-from hairjax.bvh import hybrid, layout, treelets
+from hairjax.bvh import layout, treelets
+from hairjax.bvh.pipeline import PassClock, build_variants
 from hairjax.camera import camera_from_config
 from hairjax.config import Config
+from hairjax.geometry.lights import Lights
 from hairjax.hair import segments_of
-from hairjax.renderer.passes import Lights
 from hairjax.scene import load_hair
 from hairjax.traverse.prims import Prims
 
@@ -41,22 +38,15 @@ def build_tree(segments, variant: str, rounds: int, obb_factor: float, eye=None,
     node's children near-first for a camera at that point (``layout.near_first``).
 
     ``obb_storage`` ("derived" or "matrix", ``hybrid.STORAGES``): a "derived" tree references
-    the segment arrays; pass the render's ``prims`` so that it shares their buffers."""
+    the segment arrays; pass the render's ``prims`` so that it shares their buffers. The
+    stats' ``build_seconds`` are the pipeline's per-pass seconds (``bvh.pipeline``)."""
     lo, hi = segments.bounds()
-    times = {}
-    t0 = time.perf_counter()
-    bvh = bvh_build.build(lo, hi, segments.centroids(), rounds=rounds)
-    jax.block_until_ready(bvh)
-    times["build"] = time.perf_counter() - t0
-    obb = None
-    if variant == "hybrid":
-        t0 = time.perf_counter()
-        src = segments if prims is None else prims
-        obb = hybrid.hybrid_leaves(bvh.perm, src.p0, src.p1, src.radius, factor=obb_factor,
-                                   storage=obb_storage)
-        jax.block_until_ready(obb)
-        times["obb"] = time.perf_counter() - t0
-    tree = layout.thread(bvh, obb, eye)
+    src = segments if prims is None else prims
+    clock = PassClock()
+    built = build_variants(lo, hi, segments.centroids(), variants=(variant,),
+                           segments=(src.p0, src.p1, src.radius), rounds=rounds,
+                           obb_factor=obb_factor, obb_storage=obb_storage, eye=eye, run=clock)
+    tree, bvh, obb = built.threaded[variant], built.bvh, built.obb
     nbytes = tree.nbytes()
     stats = {
         "variant": variant,
@@ -67,7 +57,7 @@ def build_tree(segments, variant: str, rounds: int, obb_factor: float, eye=None,
         "bytes": int(sum(nbytes.values())),
         "array_bytes": nbytes,
         "sah": float(treelets.sah_cost(bvh.children, bvh.lo, bvh.hi)),
-        "build_seconds": times,
+        "build_seconds": clock.seconds,
     }
     return tree, stats
 

@@ -56,9 +56,10 @@ class RenderResult:
     rays_per_second: float  # primary samples per trace second
     total_rays_per_second: float  # primary and shadow rays per trace + transmittance second
     tiles: int
-    # compile, build (seconds, inside timings' compile and transmittance) and bytes of the
-    # shadow maps (shadows = "volume" or "avsm"); zeros with shadow rays
-    shadow_volume: dict
+    # the light-transmittance source (``hairjax.shadows.SourceInfo``): kind ("bvh", "grid",
+    # "volume" or "avsm"), compile and build seconds (inside timings' compile and
+    # transmittance), bytes and resolution of what was built for it
+    shadows: dict
     devices: int
     tile_pixels: int  # pixels per tile
     tile_samples: int  # samples per tile (its compiled capacity)
@@ -78,6 +79,13 @@ class RenderResult:
         """The EXR's channels beside RGB: alpha ``A`` and the per-pixel test counts."""
         return {"A": self.alpha, "node_tests": self.tests[..., 0].astype(np.float32),
                 "prim_tests": self.tests[..., 1].astype(np.float32)}
+
+    def srgb(self) -> np.ndarray:
+        """The image for display: sRGB-encoded, clamped to [0, 1], float64 (as the PNG is, before
+        its 8-bit rounding); ``plt.imshow(result.srgb())`` shows it."""
+        from hairjax.renderer.output import srgb_encode
+
+        return srgb_encode(self.image)
 
     def arrays(self) -> dict:
         """``{"image", "alpha", "tests"}``, as the experiment cache reads a stored render."""

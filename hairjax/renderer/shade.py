@@ -23,13 +23,17 @@ gives T.L = T.E = 0: full diffuse and a full highlight, finite, never NaN.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax.numpy as jnp
 
-# A point light closer than this (scene units) is treated as this far away: the inverse-square
-# irradiance stays finite (<= 1e12 x intensity) for a light placed exactly on a hair.
-MIN_LIGHT_DIST = 1e-6
+from hairjax.geometry.lights import (  # noqa: F401 (re-exported: shading's light inputs)
+    MIN_LIGHT_DIST,
+    Light,
+    dot3,
+    light_direction,
+    light_from_config,
+    light_irradiance,
+    safe_normalize3,
+)
 
 
 def ordered_sum(x, axis=-1, xp=jnp):
@@ -49,67 +53,6 @@ def ordered_sum(x, axis=-1, xp=jnp):
         half = x.shape[0] // 2
         x = x[:half] + x[half:]
     return x[0]
-
-
-def dot3(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def safe_normalize3(v, fallback=(0.0, 0.0, 0.0)):
-    """``(unit vector, length)``; ``fallback`` (and length 0) for a zero or non-finite vector.
-
-    Divides by the largest component first, so neither the squares of tiny components
-    (underflow to 0) nor of huge ones (overflow to inf) can turn the result into 0/0.
-    """
-    v = tuple(jnp.asarray(c, jnp.float32) for c in v)
-    m = jnp.maximum(jnp.maximum(jnp.abs(v[0]), jnp.abs(v[1])), jnp.abs(v[2]))
-    good = (m > 0) & jnp.isfinite(m)
-    ms = jnp.where(good, m, 1.0)
-    s = tuple(c / ms for c in v)
-    n = jnp.sqrt(dot3(s, s))  # in [1, sqrt 3] when good
-    n = jnp.where(good, n, 1.0)
-    unit = tuple(jnp.where(good, c / n, jnp.float32(f)) for c, f in zip(s, fallback, strict=True))
-    return unit, jnp.where(good, ms * n, 0.0)
-
-
-class Light(NamedTuple):
-    """One light as arrays (build with :func:`light_from_config`; vmap or stack over lights)."""
-
-    is_point: jnp.ndarray  # bool scalar
-    vec: tuple  # point: position; directional: the direction the light travels (any length)
-    radiance: tuple  # (r, g, b): colour x intensity
-
-
-def light_from_config(cfg) -> Light:
-    """A ``hairjax.config.LightConfig`` as a :class:`Light`."""
-    point = cfg.kind == "point"
-    vec = cfg.position if point else cfg.direction
-    return Light(jnp.asarray(point), tuple(jnp.float32(c) for c in vec),
-                 tuple(jnp.float32(c * cfg.intensity) for c in cfg.color))
-
-
-def light_direction(light: Light, p):
-    """``(towards, tmax)``: the unit direction from ``p`` towards the light and the shadow ray's
-    extent (``inf`` for a directional light, the distance for a point light).
-
-    A point light exactly at ``p`` gives towards = (0, 0, 1) and tmax = 0: a zero-length shadow
-    ray, so the point counts as lit.
-    """
-    rel = tuple(c - q for c, q in zip(light.vec, p, strict=True))
-    back = tuple(-c for c in light.vec)
-    src = tuple(jnp.where(light.is_point, a, b) for a, b in zip(rel, back, strict=True))
-    towards, dist = safe_normalize3(src, fallback=(0.0, 0.0, 1.0))
-    return towards, jnp.where(light.is_point, dist, jnp.float32(jnp.inf))
-
-
-def light_irradiance(light: Light, p):
-    """``(r, g, b)`` arriving at ``p``: the radiance of a directional light, intensity / d^2
-    (d clamped at ``MIN_LIGHT_DIST``) of a point light."""
-    rel = tuple(c - q for c, q in zip(light.vec, p, strict=True))
-    _, d = safe_normalize3(rel)
-    d = jnp.maximum(d, MIN_LIGHT_DIST)
-    scale = jnp.where(light.is_point, 1.0 / (d * d), 1.0)
-    return tuple(c * scale for c in light.radiance)
 
 
 def shade_point(p, tangent, view_dir, base_color, light_dirs, light_radiance, shadow_trans,

@@ -12,20 +12,17 @@ import jax.numpy as jnp
 from hairjax.config import Config
 from hairjax.fragments import at as atmod
 from hairjax.fragments.at import ATState
-from hairjax.renderer.avsm import avsm_transmittance_pass
 from hairjax.renderer.fragments import Capacities, Fragments
-from hairjax.renderer.passes import shading_pass, transmittance_pass
+from hairjax.renderer.passes import shading_pass
 from hairjax.renderer.raytrace import ray_trace_pass
-from hairjax.renderer.volume_shadows import volume_transmittance_pass
+from hairjax.shadows import TransmitOptions
 
 __all__ = [
-    "avsm_transmit",
     "fragment_visibility",
     "shade",
     "shadow_points",
     "trace_fn",
     "transmit",
-    "volume_transmit",
 ]
 
 
@@ -55,32 +52,16 @@ def shadow_points(frags: Fragments, min_weight):
     return frags.point_ok & (adds > min_weight)[:, :, None]
 
 
-@functools.partial(jax.jit, static_argnames=("threshold", "lanes", "refill_every",
-                                             "min_weight"))
-def transmit(tree, prims, lights, frags: Fragments, *, threshold, lanes, refill_every,
-             min_weight=0.0):
-    """shadows = "rays": (transmittance [S, K, Q, NL], shadow test counts) of the points
-    ``shadow_points`` selects, through a lane pool of ``lanes``."""
-    return transmittance_pass(tree, prims, lights, frags.points, jnp.maximum(
-        frags.frag_prim, 0), shadow_points(frags, min_weight), threshold=threshold,
-        lanes=lanes, refill_every=refill_every)
-
-
-@jax.jit
-def volume_transmit(volumes, prims, lights, frags: Fragments):
-    """shadows = "volume": the shadow-map lookup in place of the shadow rays (same outputs)."""
-    del lights  # the light frames are in the maps
-    return volume_transmittance_pass(volumes, prims, frags.points, jnp.maximum(
-        frags.frag_prim, 0), frags.point_ok)
-
-
-@functools.partial(jax.jit, static_argnames=("min_weight",))
-def avsm_transmit(maps, prims, lights, frags: Fragments, *, min_weight=0.0):
-    """shadows = "avsm": the adaptive shadow-map lookup in place of the shadow rays, at the
-    points ``shadow_points`` selects (those the rays would be cast from)."""
-    del lights  # the light frames are in the maps
-    return avsm_transmittance_pass(maps, prims, frags.points, jnp.maximum(
-        frags.frag_prim, 0), shadow_points(frags, min_weight))
+@functools.partial(jax.jit, static_argnames=("opts",))
+def transmit(source, prims, lights, frags: Fragments, *, opts: TransmitOptions):
+    """(transmittance [S, K, Q, NL], counts [4]) of the points ``shadow_points`` selects, from
+    ``source`` (any ``hairjax.shadows`` source: its ``transmit``)."""
+    s, k, q, _ = frags.points.shape
+    prim = jnp.broadcast_to(jnp.maximum(frags.frag_prim, 0)[:, :, None], (s, k, q))
+    trans, counts = source.transmit(prims, lights, frags.points.reshape(-1, 3),
+                                    prim.reshape(-1), shadow_points(frags, opts.min_weight)
+                                    .reshape(-1), opts)
+    return trans.reshape(s, k, q, -1), counts
 
 
 @functools.partial(jax.jit, static_argnames=("shading",))

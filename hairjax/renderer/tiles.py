@@ -8,14 +8,20 @@ device count so that images are bit-identical across tile sizes (``tile_pixels``
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Iterator
+from typing import NamedTuple
+
+import jax.numpy as jnp
 import numpy as np
 
 from hairjax.config import Config
 from hairjax.renderer.mask import MASK_POINTS
 from hairjax.renderer.shade import ordered_sum
 
-__all__ = ["MAX_TILE_SAMPLES", "TILE_ALIGN", "budget_samples", "pixel_mean", "pixel_rows",
-           "sample_ids", "tile_order", "tile_pixels", "tile_samples"]
+__all__ = ["MAX_TILE_SAMPLES", "TILE_ALIGN", "Tile", "TilePlan", "budget_samples", "pixel_mean",
+           "pixel_rows", "plan_tiles", "sample_ids", "tile_order", "tile_pixels", "tile_samples",
+           "tiles"]
 
 # Bytes of working memory per sample ray in a tile: fragments, AT state and points (~0.3 KB)
 # plus, per fragment point and light, a shadow ray's queue entry and lane state (~0.1 KB each).
@@ -128,3 +134,62 @@ def pixel_mean(rows):
     ``ordered_sum``'s fixed order: the same bits whatever the tile."""
     spp = rows.shape[1]
     return ordered_sum(rows, axis=1, xp=np) / np.float32(spp)
+
+
+@dataclasses.dataclass(frozen=True)
+class TilePlan:
+    """How one render's pixels are cut into tiles of one shape (``plan_tiles``)."""
+
+    total: int  # pixels rendered: the frame's, or the ``pixels`` asked for
+    per_tile: int  # pixels per tile, a multiple of TILE_ALIGN x devices
+    capacity: int  # samples per tile (the passes' compiled size)
+    devices: int
+    samples_per_pixel: int
+    width: int  # the frame's width (pixel id = py * width + px)
+    frame_ids: np.ndarray | None = None  # [total] int64 frame pixel ids, None: the whole frame
+
+    @property
+    def starts(self) -> range:
+        return range(0, self.total, self.per_tile)
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+
+def plan_tiles(cfg: Config, points_per_fragment: int, devices: int = 1,
+               pixels=None) -> TilePlan:
+    """The tiles of ``cfg``'s render over ``devices`` devices: the whole frame, or only the
+    frame pixel ids ``pixels`` (int [P], ``py * width + px``; a ValueError unless a non-empty
+    array of ids inside the frame)."""
+    width, height = cfg.image.width, cfg.image.height
+    frame_ids = None if pixels is None else np.asarray(pixels, np.int64).reshape(-1)
+    if frame_ids is not None and (frame_ids.size == 0 or frame_ids.min() < 0
+                                  or frame_ids.max() >= width * height):
+        raise ValueError(f"render: pixels must be a non-empty array of ids in [0, "
+                         f"{width * height})")
+    total = width * height if frame_ids is None else frame_ids.size
+    spp = cfg.render.rate * cfg.render.rate
+    per_tile = tile_pixels(cfg, spp, points_per_fragment, devices, total=total)
+    capacity = tile_samples(cfg, per_tile, spp, points_per_fragment, devices)
+    return TilePlan(total, per_tile, capacity, devices, spp, width, frame_ids)
+
+
+class Tile(NamedTuple):
+    """One tile's pixels and the trace pass's sample inputs."""
+
+    ids: np.ndarray  # [per_tile] int64 rows of the render (frame pixels, or entries of pixels)
+    real: np.ndarray  # [per_tile] bool: False for the last tile's padding (rendered twice)
+    px: jnp.ndarray  # [capacity] int32 sample pixel column, -1 for padding samples
+    py: jnp.ndarray  # [capacity] int32 sample pixel row
+    sub: jnp.ndarray  # [capacity] int32 sub-pixel index
+
+
+def tiles(plan: TilePlan) -> Iterator[Tile]:
+    """The tiles of ``plan`` in render order: the one tile loop of the driver and of every
+    benchmark that runs a render's passes on their own."""
+    for start in plan.starts:
+        ids, real = tile_order(start, plan.per_tile, plan.total, plan.devices)
+        frame = ids if plan.frame_ids is None else plan.frame_ids[ids]
+        pix, sub = sample_ids(frame, plan.samples_per_pixel, plan.capacity, plan.devices)
+        yield Tile(ids, real, jnp.asarray(np.where(pix >= 0, pix % plan.width, -1), jnp.int32),
+                   jnp.asarray(np.maximum(pix, 0) // plan.width, jnp.int32), jnp.asarray(sub))

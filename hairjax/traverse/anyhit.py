@@ -21,7 +21,7 @@ of the same topology (tests/test_traverse.py); the hybrid's OBBs serve the close
 where a leaf box compares its entry with the cut-off.
 
 Most of a shadow ray's visits are boxes on its way out of the hair, which no order of the walk
-skips; for directional lights ``hairjax.traverse.light_grid`` finds the same hits with no walk,
+skips; for directional lights ``hairjax.shadows.grid`` finds the same hits with no walk,
 2.0-2.6x faster over the same five jobs (the same benchmark).
 
 Only ~14% of a shadow ray's visits are leaves (default scene), so a step makes up to

@@ -11,8 +11,8 @@ from hairjax.bench.extremes.geo import BACKGROUND, IMAGE, LANES, RATE, ROUNDS, K
 from hairjax.bench.extremes.kernels import geo_of, prims_of, render_tree, segments_of_geo
 from hairjax.camera import camera_from_config
 from hairjax.config import config_from_dict
+from hairjax.geometry.lights import Lights
 from hairjax.renderer import driver, prepare
-from hairjax.renderer.passes import Lights
 
 
 def render_config(name, method="ray", tile_pixels=0, fov=None, cutoff="exact"):

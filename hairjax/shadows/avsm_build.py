@@ -1,4 +1,4 @@
-"""Building the adaptive volumetric shadow maps of ``hairjax.renderer.avsm`` by splatting.
+"""Building the adaptive volumetric shadow maps of ``hairjax.shadows.avsm`` by splatting.
 
 Every segment's shadow strip is splatted to the texels it covers, so the cost is per fragment
 (segment x covered texel), with no BVH walk: a walk per texel through the whole hair visited
@@ -23,15 +23,16 @@ import jax
 import jax.numpy as jnp
 
 from hairjax.fragments import at as atmod
-from hairjax.renderer.avsm import ShadowMaps, segment_fragment
-from hairjax.renderer.builds import run_build
-from hairjax.traverse.light_grid import (
+from hairjax.shadows.avsm import ShadowMaps, segment_fragment
+from hairjax.shadows.builds import run_build
+from hairjax.shadows.grid import (
     count_candidates,
     depth_bits,
     expand,
     grid_capacity,
-    grid_frame,
+    grid_frames,
 )
+from hairjax.shadows.source import SourceInfo
 from hairjax.traverse.pool import run_pool
 
 
@@ -186,20 +187,23 @@ def _splat_one(prims, frame, r, nodes, capacity):
 def build_maps(prims, lights, *, r: int, nodes: int, capacity: int) -> ShadowMaps:
     """The shadow maps of all lights (``lights.vec`` = travel directions; directional only);
     ``capacity`` >= every light's candidate count (``_count_jit``)."""
-    axes, origin, cell = jax.vmap(lambda v: grid_frame(prims, v, r))(lights.vec)
+    frame = grid_frames(prims, lights, r)
     depth, trans, counts = jax.lax.map(
-        lambda f: _splat_one(prims, f, r, nodes, capacity), (axes, origin, cell))
+        lambda f: _splat_one(prims, f, r, nodes, capacity),
+        (frame.axes, frame.origin, frame.cell))
     shape = (lights.count, r, r, nodes)
-    return ShadowMaps(axes=axes, origin=origin, cell=cell, depth=depth.reshape(shape),
+    return ShadowMaps(frame=frame, depth=depth.reshape(shape),
                       trans=trans.reshape(shape), counts=jnp.sum(counts, axis=0))
 
 
 def prepare_maps(prims, lights, r: int, nodes: int):
-    """(ShadowMaps, {"compile": s, "build": s}): the maps of one render, the compile (first use
-    of these shapes only) timed apart from the build itself. The candidate count is read first
-    (one small pass) to size the splat's arrays."""
+    """The ``avsm`` source of one render, ``r`` x ``r`` texels of ``nodes`` nodes per light:
+    (ShadowMaps, SourceInfo), the compile (first use of these shapes only) timed apart from the
+    build itself. The candidate count is read first (one small pass) to size the splat's
+    arrays."""
     t0 = time.perf_counter()
     capacity = grid_capacity(int(jnp.max(_count_jit(prims, lights, r))))
     t_count = time.perf_counter() - t0
     maps, times = run_build(build_maps, (prims, lights), r=r, nodes=nodes, capacity=capacity)
-    return maps, {**times, "build": times["build"] + t_count}
+    return maps, SourceInfo("avsm", compile=times["compile"], build=times["build"] + t_count,
+                            bytes=maps.nbytes(), resolution=r)

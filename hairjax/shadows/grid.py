@@ -1,4 +1,4 @@
-"""Shadow rays walked through a light grid instead of the BVH (``render.shadow_rays = "grid"``).
+"""Shadow rays through a light grid instead of the BVH (``render.shadow_rays = "grid"``).
 
 Every shadow ray to a directional light travels along the same direction, so the hair it can
 meet is fixed by where it starts on the light's plane. Per light, a grid of R x R texels on
@@ -37,11 +37,18 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import time
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from hairjax.geometry.frames import light_basis
+from hairjax.errors import ConfigError
+from hairjax.shadows.builds import run_build
+from hairjax.shadows.frame import LightFrame, light_frames
+from hairjax.shadows.rays import run_rays
+from hairjax.shadows.source import SourceInfo, TransmitOptions, tree_nbytes
 from hairjax.traverse.prims import prim_hit
 
 ENTRIES_PER_STEP = 4  # cylinder tests per lane-pool step (amortises the pool's refill)
@@ -50,16 +57,14 @@ COORD_MARGIN = 1e-6  # x the largest coordinate: above the projections' rounding
 
 @functools.partial(
     jax.tree_util.register_dataclass,
-    data_fields=["axes", "origin", "cell", "start", "prim", "near"],
+    data_fields=["frame", "start", "prim", "near"],
     meta_fields=[],
 )
 @dataclasses.dataclass(frozen=True)
 class LightGrid:
     """One texel grid per directional light, all of one shape."""
 
-    axes: jax.Array  # [NL, 3, 3] float32 rows u, v, w (w = the light's travel direction)
-    origin: jax.Array  # [NL, 3] (u, v) of the grid's corner, w of the front plane
-    cell: jax.Array  # [NL, 3] (du, dv) texel size, and the depth extent along w
+    frame: LightFrame  # per light: (du, dv) texel size and the depth extent along w
     start: jax.Array  # [NL, R R + 1] int32 first entry of each texel (CSR offsets)
     prim: jax.Array  # [NL, C] int32 the entry's segment, by texel, front to back; unused last
     near: jax.Array  # [NL, C] float32 at or in front of its capsule's nearest depth (in depth
@@ -70,20 +75,21 @@ class LightGrid:
         return math.isqrt(self.start.shape[1] - 1)
 
     def nbytes(self) -> int:
-        return int(sum(a.size * a.dtype.itemsize for a in jax.tree_util.tree_leaves(self)))
+        return tree_nbytes(self)
+
+    def transmit(self, prims, lights, points, point_prim, point_sel, opts: TransmitOptions):
+        """The shadow rays of the selected points through the texel lists (``source``)."""
+        def kernel_of(ray_of, light_of):
+            return shadow_kernel_of(self, prims, ray_of, light_of, threshold=opts.threshold)
+
+        return run_rays(kernel_of, lights, points, point_prim, point_sel, opts)
 
 
-def grid_frame(prims, travel, r):
-    """(axes [3, 3], origin [3], cell [3]) of one light's grid: R x R texels over the segments'
-    light-space bounds padded by twice the largest radius; the front plane in front of all
-    hair, the depth extent behind all of it."""
-    axes = light_basis(travel)
-    ends = jnp.concatenate([prims.p0, prims.p1]) @ axes.T  # [2E, 3]
-    pad = jnp.max(prims.radius)
-    lo = jnp.min(ends, axis=0) - 2.0 * pad
-    hi = jnp.max(ends, axis=0) + 2.0 * pad
-    ext = jnp.maximum(hi - lo, 1e-6 * (1.0 + jnp.max(jnp.abs(ends))))  # flat scenes
-    return axes, lo, ext / jnp.asarray([r, r, 1.0], jnp.float32)
+def grid_frames(prims, lights, r) -> LightFrame:
+    """The grids' frames: R x R texels over the segments' light-space bounds padded by twice
+    the largest radius; the front plane in front of all hair, one depth extent behind all of
+    it (the shadow maps' splat lays its texels on the same frames)."""
+    return light_frames(prims, lights, (r, r, 1.0), pad=2.0)
 
 
 def depth_bits(r: int) -> int:
@@ -147,15 +153,15 @@ def _candidate(sp, seg, local, r):
 def count_candidates(prims, lights, r, spans=None):
     """[NL] int32: candidate texels over all segments, per light (sizes a build's arrays):
     the sum of ``nk * nm`` of ``spans(prims, axes, origin, cell, r)`` (this module's
-    ``_spans``, or the shadow maps' splat's) on each light's ``grid_frame``."""
+    ``_spans``, or the shadow maps' splat's) on each light's frame (``grid_frames``)."""
     spans = spans or _spans
+    frame = grid_frames(prims, lights, r)
 
-    def one(v):
-        axes, origin, cell = grid_frame(prims, v, r)
+    def one(axes, origin, cell):
         sp = spans(prims, axes, origin, cell, r)
         return jnp.sum(sp["nk"] * sp["nm"])
 
-    return jax.vmap(one)(lights.vec)
+    return jax.vmap(one)(frame.axes, frame.origin, frame.cell)
 
 
 count_entries = jax.jit(count_candidates)  # r traced: one compile serves every resolution
@@ -234,21 +240,35 @@ def build_grid(prims, lights, *, r: int, capacity: int, packed: bool | None = No
     the keys fit (``packs``)."""
     if packed is None:
         packed = packs(r, prims.p0.shape[0])
-    axes, origin, cell = jax.vmap(lambda v: grid_frame(prims, v, r))(lights.vec)
+    frame = grid_frames(prims, lights, r)
     start, prim, near = jax.lax.map(lambda f: _build_one(prims, f, r, capacity, packed),
-                                    (axes, origin, cell))
-    return LightGrid(axes=axes, origin=origin, cell=cell, start=start, prim=prim, near=near)
+                                    (frame.axes, frame.origin, frame.cell))
+    return LightGrid(frame=frame, start=start, prim=prim, near=near)
 
 
 def _texel_of(grid, j, p, r):
     """(texel id or -1 outside the grid, depth in extents) of point p (3-tuple) in light j's
     grid."""
-    axes, origin, cell = grid.axes[j], grid.origin[j], grid.cell[j]
+    axes, origin, cell = grid.frame.light(j)
     c = [(p[0] * axes[i, 0] + p[1] * axes[i, 1] + p[2] * axes[i, 2] - origin[i]) / cell[i]
          for i in range(3)]
     iu, iv = jnp.floor(c[0]).astype(jnp.int32), jnp.floor(c[1]).astype(jnp.int32)
     inside = (iu >= 0) & (iu < r) & (iv >= 0) & (iv < r)
     return jnp.where(inside, iu * r + iv, -1), c[2]
+
+
+class _Lane(NamedTuple):
+    """One shadow ray's walk down its texel's list."""
+
+    o: jax.Array  # [3] origin
+    d: jax.Array  # [3] unit direction towards the light
+    tmax: jax.Array  # () the ray's extent
+    skip: jax.Array  # () int32 the origin's own segment
+    w: jax.Array  # () the origin's depth, in depth extents from the front plane
+    pos: jax.Array  # () int32 next entry (flat over the lights' lists)
+    stop: jax.Array  # () int32 one past the last entry that can be hit
+    trans: jax.Array  # () float32 transmittance so far
+    tests: jax.Array  # () int32 cylinder tests so far
 
 
 def shadow_kernel_of(grid, prims, ray_of, light_of, *, threshold=0.05):
@@ -268,30 +288,27 @@ def shadow_kernel_of(grid, prims, ray_of, light_of, *, threshold=0.05):
         t = jnp.maximum(texel, 0)
         pos = j * cap + grid.start[j, t]
         stop = jnp.where((item >= 0) & (texel >= 0), j * cap + grid.start[j, t + 1], pos)
-        return {"o": o, "d": d, "tmax": tmax, "skip": skip, "w": w, "pos": pos, "stop": stop,
-                "trans": jnp.float32(1.0), "tests": jnp.int32(0)}
+        return _Lane(o, d, tmax, skip, w, pos, stop, jnp.float32(1.0), jnp.int32(0))
 
     def step(lane):
-        o, d = (lane["o"][0], lane["o"][1], lane["o"][2]), (lane["d"][0], lane["d"][1],
-                                                             lane["d"][2])
-        pos, stop, trans, tests = lane["pos"], lane["stop"], lane["trans"], lane["tests"]
+        o, d = (lane.o[0], lane.o[1], lane.o[2]), (lane.d[0], lane.d[1], lane.d[2])
+        pos, stop, trans, tests = lane.pos, lane.stop, lane.trans, lane.tests
         for m in range(ENTRIES_PER_STEP):
             e = jnp.minimum(pos + m, prim_of.shape[0] - 1)
             # an entry wholly behind the origin, and all after it, cannot be hit
-            stop = jnp.where((pos + m < stop) & (near_of[e] > lane["w"]), pos + m, stop)
+            stop = jnp.where((pos + m < stop) & (near_of[e] > lane.w), pos + m, stop)
             p = prim_of[e]
-            live = (pos + m < stop) & (trans >= threshold) & (p != lane["skip"])
-            hit, _ = prim_hit(prims, p, o, d, 0.0, lane["tmax"])
+            live = (pos + m < stop) & (trans >= threshold) & (p != lane.skip)
+            hit, _ = prim_hit(prims, p, o, d, 0.0, lane.tmax)
             trans = jnp.where(live & hit, trans * prims.tau(p), trans)
             tests = tests + live.astype(jnp.int32)
-        return {**lane, "pos": pos + ENTRIES_PER_STEP, "stop": stop, "trans": trans,
-                "tests": tests}
+        return lane._replace(pos=pos + ENTRIES_PER_STEP, stop=stop, trans=trans, tests=tests)
 
     def done(lane):
-        return (lane["pos"] >= lane["stop"]) | (lane["trans"] < threshold)
+        return (lane.pos >= lane.stop) | (lane.trans < threshold)
 
     def emit(lane):
-        return {"trans": lane["trans"], "tests": jnp.stack([jnp.int32(0), lane["tests"]])}
+        return {"trans": lane.trans, "tests": jnp.stack([jnp.int32(0), lane.tests])}
 
     return init, step, done, emit
 
@@ -314,3 +331,26 @@ def auto_resolution(counts, e: int) -> int:
     ok = [r for r, c in zip(RESOLUTIONS, counts)
           if int(max(c)) <= AUTO_CANDIDATES // (1 if packs(r, e) else 2) * e]
     return ok[-1] if ok else RESOLUTIONS[0]
+
+
+def prepare_grid(prims, lights, r: int, budget_mb: int):
+    """The ``grid`` source of one render: (LightGrid, SourceInfo). ``r`` 0: the resolution
+    ``auto_resolution`` chooses. The entry counts are read first (one small pass, build time
+    like the choice of R) to size the arrays, which must fit ``budget_mb`` (MiB)."""
+    rs = RESOLUTIONS if r == 0 else (r,)
+    counts, t_count = run_build(count_entries_at, (prims, lights, jnp.asarray(rs, jnp.int32)))
+    t0 = time.perf_counter()
+    counts = np.asarray(counts)
+    r = r or auto_resolution(counts, prims.p0.shape[0])
+    n = int(counts[rs.index(r)].max())
+    capacity = grid_capacity(n)
+    need = lights.count * (8 * capacity + 4 * (r * r + 1)) / 2**20
+    if need > budget_mb:
+        raise ConfigError(f"render.light_grid: a {r} x {r} light grid needs {need:.0f} MiB "
+                          f"({n:,} entries per light), over render.memory_budget_mb = "
+                          f"{budget_mb}; set a smaller render.light_grid")
+    t_pick = time.perf_counter() - t0
+    grid, times = run_build(build_grid, (prims, lights), r=r, capacity=capacity)
+    return grid, SourceInfo("grid", compile=times["compile"] + t_count["compile"],
+                            build=times["build"] + t_count["build"] + t_pick,
+                            bytes=grid.nbytes(), resolution=r)

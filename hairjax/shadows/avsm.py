@@ -42,22 +42,22 @@ import jax
 import jax.numpy as jnp
 
 from hairjax.fragments import at as atmod
+from hairjax.shadows.frame import LightFrame, to_light
+from hairjax.shadows.source import TransmitOptions, looked_up, tree_nbytes
 
 DEPTH_EPS = 1e-5  # x the light-space depth extent: "just in front of" the own fragment
 
 
 @functools.partial(
     jax.tree_util.register_dataclass,
-    data_fields=["axes", "origin", "cell", "depth", "trans", "counts"],
+    data_fields=["frame", "depth", "trans", "counts"],
     meta_fields=[],
 )
 @dataclasses.dataclass(frozen=True)
 class ShadowMaps:
     """One texel grid per light, all of one shape (one function maps over the lights)."""
 
-    axes: jax.Array  # [NL, 3, 3] float32 rows u, v, w (w = the light's travel direction)
-    origin: jax.Array  # [NL, 3] (u, v) of the grid's corner, w of the front plane
-    cell: jax.Array  # [NL, 3] (du, dv) texel size, and the depth extent along w
+    frame: LightFrame  # the light grid's frames (``grid.grid_frames``)
     depth: jax.Array  # [NL, R, R, N] float32 node depths from the front plane, +inf unused
     trans: jax.Array  # [NL, R, R, N] float32 transmittance behind each node
     counts: jax.Array  # [2] int32 candidate texels and fragments, summed over the lights
@@ -67,13 +67,12 @@ class ShadowMaps:
         return int(self.depth.shape[1])
 
     def nbytes(self) -> int:
-        return int(sum(a.size * a.dtype.itemsize for a in jax.tree_util.tree_leaves(self)))
+        return tree_nbytes(self)
 
-
-def _project(p, axes, origin):
-    """Light-space (u, v, w) of a point given as a 3-tuple, relative to the grid's corner."""
-    return tuple(p[0] * axes[i, 0] + p[1] * axes[i, 1] + p[2] * axes[i, 2] - origin[i]
-                 for i in range(3))
+    def transmit(self, prims, lights, points, point_prim, point_sel, opts: TransmitOptions):
+        """The maps' lookup at the selected points (``source``); no rays, zero counts."""
+        del lights, opts  # the light frames are in the maps
+        return looked_up(avsm_transmittance(self, prims, points, point_prim, point_sel))
 
 
 QUAD = 4  # midpoint-rule points along a segment's clipped piece (module docstring)
@@ -97,7 +96,7 @@ def segment_fragment(prims, seg, axes, origin, cell, iu, iv):
     cap term of the projected area (a hair along the light) is spread the same way."""
     p0 = tuple(prims.p0[seg, i] for i in range(3))
     p1 = tuple(prims.p1[seg, i] for i in range(3))
-    g0, g1 = _project(p0, axes, origin), _project(p1, axes, origin)
+    g0, g1 = to_light(p0, axes, origin), to_light(p1, axes, origin)
     cu = (iu.astype(jnp.float32) + 0.5) * cell[0]
     cv = (iv.astype(jnp.float32) + 0.5) * cell[1]
     a = (g0[0] - cu, g0[1] - cv)  # the segment's ends, projected, from the texel centre
@@ -152,7 +151,7 @@ def _lookup_one(prims, axes, origin, cell, depth, trans, p, prim):
     """Transmittance toward one light at point p (a 3-tuple) on segment ``prim``, the own
     segment excluded (module docstring)."""
     r = depth.shape[0]
-    g = _project(p, axes, origin)
+    g = to_light(p, axes, origin)
     iu, iv, fu, fv = bilinear(g[0] / cell[0] - 0.5, g[1] / cell[1] - 0.5, r)
     eps = DEPTH_EPS * cell[2]
     total = jnp.float32(0.0)
@@ -169,28 +168,23 @@ def _lookup_one(prims, axes, origin, cell, depth, trans, p, prim):
 LOOKUP_CHUNK = 8192  # points per lookup chunk: only the chunks holding selected points run
 
 
-def avsm_transmittance_pass(maps: ShadowMaps, prims, points, point_prim, point_sel):
-    """Transmittance [S, K, Q, NL] for shading points [S, K, Q, 3] (``point_prim`` [S, K] their
-    segments, ``point_sel`` [S, K, Q] the points to look up: the others get 0, as in the ray
-    pass), and the counts [3] (zeros: no shadow rays).
+def avsm_transmittance(maps: ShadowMaps, prims, points, point_prim, point_sel):
+    """Transmittance [P, NL] for shading points [P, 3] on segments ``point_prim`` [P]; only the
+    ``point_sel`` [P] points are looked up, the others get 0, as in the ray pass.
 
     The selected points are gathered to the front and looked up LOOKUP_CHUNK at a time, in a
-    loop that stops after the last one: most of the [S, K, Q] slots are empty (short fragment
+    loop that stops after the last one: most of a tile's point slots are empty (short fragment
     lists, hidden fragments), and a lookup over all of them cost ~10x the selected ones'."""
-    s, k, q, _ = points.shape
-    n, nl = s * k * q, maps.depth.shape[0]
-    flat = points.reshape(-1, 3)
-    prim = jnp.broadcast_to(point_prim[:, :, None], (s, k, q)).reshape(-1)
-    sel = point_sel.reshape(-1)
-    num = jnp.sum(sel.astype(jnp.int32))
+    n, nl = points.shape[0], maps.depth.shape[0]
+    num = jnp.sum(point_sel.astype(jnp.int32))
     chunk = min(LOOKUP_CHUNK, n)
     padded = -(-n // chunk) * chunk
-    idx = jnp.nonzero(sel, size=padded, fill_value=0)[0].astype(jnp.int32)
+    idx = jnp.nonzero(point_sel, size=padded, fill_value=0)[0].astype(jnp.int32)
 
     def one(i):  # [NL] for point i
-        p = (flat[i, 0], flat[i, 1], flat[i, 2])
-        return jnp.stack([_lookup_one(prims, maps.axes[li], maps.origin[li], maps.cell[li],
-                                      maps.depth[li], maps.trans[li], p, prim[i])
+        p = (points[i, 0], points[i, 1], points[i, 2])
+        return jnp.stack([_lookup_one(prims, *maps.frame.light(li),
+                                      maps.depth[li], maps.trans[li], p, point_prim[i])
                           for li in range(nl)])
 
     def body(c, out):
@@ -200,5 +194,4 @@ def avsm_transmittance_pass(maps: ShadowMaps, prims, points, point_prim, point_s
     out = jax.lax.fori_loop(0, (num + chunk - 1) // chunk, body,
                             jnp.zeros((padded, nl), jnp.float32))
     dst = jnp.where(jnp.arange(padded) < num, idx, n)  # rows past the selected: dropped
-    tr = jnp.zeros((n, nl), jnp.float32).at[dst].set(out, mode="drop")
-    return tr.reshape(s, k, q, nl), jnp.zeros((3,), jnp.int32)
+    return jnp.zeros((n, nl), jnp.float32).at[dst].set(out, mode="drop")

@@ -41,7 +41,7 @@ the shift). Measured on straight.hair (64x64, cone 2x2, N = 128, image RMS again
 remaining error is the map's blur: points the shadow rays find fully lit average 0.67).
 
 Limits: a splat point puts its piece's whole footprint into one 2x2-node patch, so nodes are
-kept at least a hair diameter apart (``_frame``); nothing finer than a cell is resolved (the
+kept at least a hair diameter apart (``_frames``); nothing finer than a cell is resolved (the
 map is a smoothed shadow: a strand's own thin shadow on its neighbour is spread over a cell);
 point lights are not supported (config.py rejects them).
 
@@ -60,8 +60,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hairjax.geometry.frames import light_basis
-from hairjax.renderer.builds import run_build
+from hairjax.shadows.builds import run_build
+from hairjax.shadows.frame import LightFrame, light_frames
+from hairjax.shadows.source import SourceInfo, TransmitOptions, looked_up, tree_nbytes
 
 # Splat points per segment: enough for a spacing of at most half a cell along every grid axis
 # (the bilinear splat then leaves no beading), at most MAX_SAMPLES (the splat's cost is E x M).
@@ -73,16 +74,15 @@ MAX_OPACITY = 1.0 - 1e-6  # c (1 - tau) clamp: an opaque piece covering a cell g
 
 @functools.partial(
     jax.tree_util.register_dataclass,
-    data_fields=["axes", "origin", "cell", "depth", "frac"],
+    data_fields=["frame", "depth", "frac"],
     meta_fields=[],
 )
 @dataclasses.dataclass(frozen=True)
 class ShadowVolumes:
     """One light-space grid per light, all of one shape (one function maps over the lights)."""
 
-    axes: jax.Array  # [NL, 3, 3] float32 rows u, v, w (w = the light's travel direction)
-    origin: jax.Array  # [NL, 3] light-space (u, v, w) of node (0, 0) and slice boundary 0
-    cell: jax.Array  # [NL, 3] (du, dv, dw) node spacing and slice thickness
+    frame: LightFrame  # per light: node (0, 0) and slice boundary 0 at the origin; (du, dv,
+    #                    dw) node spacing and slice thickness
     depth: jax.Array  # [NL, N, N, N + 1] optical depth from the light to each slice boundary
     frac: jax.Array  # [M] splat positions along a segment, (j + 0.5) / M
 
@@ -91,35 +91,28 @@ class ShadowVolumes:
         return int(self.depth.shape[1])
 
     def nbytes(self) -> int:
-        return int(sum(a.size * a.dtype.itemsize for a in jax.tree_util.tree_leaves(self)))
+        return tree_nbytes(self)
+
+    def transmit(self, prims, lights, points, point_prim, point_sel, opts: TransmitOptions):
+        """The map's lookup at the selected points (``source``); no rays, zero counts."""
+        del lights, opts  # the light frames are in the maps
+        return looked_up(volume_transmittance(self, prims, points, point_prim, point_sel))
 
 
-def _frame(prims, travel, n):
-    """(axes [3, 3], origin [3], cell [3]) of one light's grid: it spans the segments' light-space
-    bounds padded by the largest radius; u, v with n nodes (n - 1 intervals, each at least a hair
-    diameter), w with n slices."""
-    axes = light_basis(travel)
-    ends = jnp.concatenate([prims.p0, prims.p1]) @ axes.T  # [2E, 3]
-    pad = jnp.max(prims.radius)
-    lo = jnp.min(ends, axis=0) - pad
-    hi = jnp.max(ends, axis=0) + pad
-    # a flat scene (all hair in one plane across the light, zero radius) must not divide by 0
-    ext = jnp.maximum(hi - lo, 1e-6 * (1.0 + jnp.max(jnp.abs(ends))))
-    cell = ext / jnp.asarray([n - 1, n - 1, n], jnp.float32)
-    # nodes at least a hair's width apart across the light: a splat point stands for its whole
-    # footprint, which must fit its 2x2-node patch (else a fine grid or a scene seen edge-on
-    # would pile a hair's opacity into one column); the grid then reaches beyond the hair
-    wide = jnp.maximum(cell[:2], 2.0 * pad)
-    return axes, lo, jnp.concatenate([wide, cell[2:]])
+def _frames(prims, lights, n) -> LightFrame:
+    """The maps' frames: the segments' light-space bounds padded by the largest radius; u, v
+    with n nodes (n - 1 intervals, each at least a hair diameter), w with n slices.
 
-
-def _frames(prims, lights, n):
-    return jax.vmap(lambda v: _frame(prims, v, n))(lights.vec)
+    Nodes at least a hair's width apart across the light: a splat point stands for its whole
+    footprint, which must fit its 2x2-node patch (else a fine grid or a scene seen edge-on
+    would pile a hair's opacity into one column); the grid then reaches beyond the hair."""
+    return light_frames(prims, lights, (n - 1, n - 1, n), pad=1.0, min_cell=2.0)
 
 
 @functools.partial(jax.jit, static_argnames=("n",))
 def _max_cells(prims, lights, *, n):
-    axes, _, cell = _frames(prims, lights, n)
+    frame = _frames(prims, lights, n)
+    axes, cell = frame.axes, frame.cell
     d = prims.p1 - prims.p0  # [E, 3]
     span = jnp.abs(jnp.einsum("lij,ej->lei", axes, d)) / cell[:, None, :]  # [NL, E, 3] cells
     return jnp.max(span)
@@ -198,9 +191,10 @@ def _fractions(m):
 def build_volumes(prims, lights, *, n: int, m: int) -> ShadowVolumes:
     """The shadow maps of all lights (``lights.vec`` = travel directions; directional only)."""
     frac = jnp.asarray(_fractions(m))
-    axes, origin, cell = _frames(prims, lights, n)
-    depth = jax.vmap(lambda a, o, c: _splat_one(prims, frac, a, o, c, n))(axes, origin, cell)
-    return ShadowVolumes(axes=axes, origin=origin, cell=cell, depth=depth, frac=frac)
+    frame = _frames(prims, lights, n)
+    depth = jax.vmap(lambda a, o, c: _splat_one(prims, frac, a, o, c, n))(
+        frame.axes, frame.origin, frame.cell)
+    return ShadowVolumes(frame=frame, depth=depth, frac=frac)
 
 
 def _tent(x):
@@ -243,33 +237,29 @@ def _lookup_one(prims, frac, axes, origin, cell, depth, p, prim):
     return jnp.maximum(total - sig * own, 0.0)
 
 
-def volume_transmittance_pass(vol: ShadowVolumes, prims, points, point_prim, point_ok):
-    """Transmittance [S, K, Q, NL] for shading points [S, K, Q, 3] (``point_prim`` [S, K] their
-    segments, ``point_ok`` [S, K, Q] real points; the others get 0 as in the ray pass), and the
-    counts [3] (zeros: no traversal, no shadow rays)."""
-    s, k, q, _ = points.shape
-    flat = points.reshape(-1, 3)
-    xyz = (flat[:, 0], flat[:, 1], flat[:, 2])  # [SKQ] each: contiguous, vmapped as scalars
-    prim = jnp.broadcast_to(point_prim[:, :, None], (s, k, q)).reshape(-1)
+def volume_transmittance(vol: ShadowVolumes, prims, points, point_prim, point_sel):
+    """Transmittance [P, NL] for shading points [P, 3] on segments ``point_prim`` [P]; points
+    not in ``point_sel`` [P] get 0, as in the ray pass."""
+    xyz = (points[:, 0], points[:, 1], points[:, 2])  # [P] each: contiguous, vmapped as scalars
+    frame = vol.frame
 
     def per_light(grid):
         axes, origin, cell, depth = grid
         return jax.vmap(lambda x, y, z, e: _lookup_one(prims, vol.frac, axes, origin, cell,
-                                                       depth, (x, y, z), e))(*xyz, prim)
+                                                       depth, (x, y, z), e))(*xyz, point_prim)
 
-    # [NL, SKQ]: the lights one after another (lax.map), each lookup vmapped over the points.
-    # Why not vmap over the lights too: XLA:CPU then fused both lights and the [SKQ, NL]
+    # [NL, P]: the lights one after another (lax.map), each lookup vmapped over the points.
+    # Why not vmap over the lights too: XLA:CPU then fused both lights and the [P, NL]
     # interleave into one per-element kernel, 4-6x slower (measured 1.5-2 s vs 0.47 s for
     # 2 x 512K lookups); the loop keeps each light's kernel a plain vectorised loop.
-    depth = jax.lax.map(per_light, (vol.axes, vol.origin, vol.cell, vol.depth))
-    trans = jnp.where(point_ok.reshape(1, -1), jnp.exp(-depth), 0.0)
-    return trans.T.reshape(s, k, q, -1), jnp.zeros((3,), jnp.int32)
-
-
+    depth = jax.lax.map(per_light, (frame.axes, frame.origin, frame.cell, vol.depth))
+    return jnp.where(point_sel[None, :], jnp.exp(-depth), 0.0).T
 
 
 def prepare_volumes(prims, lights, n: int):
-    """(ShadowVolumes, {"compile": s, "build": s}): the maps of one render, the compile (first
-    use of these shapes only) timed apart from the build itself."""
+    """The ``volume`` source of one render, ``n`` nodes per axis: (ShadowVolumes, SourceInfo),
+    the compile (first use of these shapes only) timed apart from the build itself."""
     m = samples_per_segment(prims, lights, n)
-    return run_build(build_volumes, (prims, lights), n=n, m=m)
+    vol, times = run_build(build_volumes, (prims, lights), n=n, m=m)
+    return vol, SourceInfo("volume", compile=times["compile"], build=times["build"],
+                           bytes=vol.nbytes(), resolution=n)
