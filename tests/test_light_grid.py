@@ -229,8 +229,9 @@ def test_grid_render_is_the_bvh_render_and_errors():
     """End to end on the tiny scene: the same image, no node tests, the same shadow rays; a
     point light, and a grid over the memory budget, are one-line config errors."""
     scene_ = driver.prepare(cfg())
-    bvh = driver.render(cfg(), scene_)
+    bvh = driver.render(cfg(shadow_rays="bvh"), scene_)
     got = driver.render(cfg(shadow_rays="grid"), scene_)
+    assert (bvh.shadows["kind"], got.shadows["kind"]) == ("bvh", "grid")
     np.testing.assert_allclose(got.image, bvh.image, rtol=0, atol=1e-6)
     assert got.counters["shadow_node_tests"] == 0 < bvh.counters["shadow_node_tests"]
     assert got.counters["shadow_rays"] == bvh.counters["shadow_rays"]
@@ -247,6 +248,12 @@ def test_grid_render_is_the_bvh_render_and_errors():
         config_from_dict(raw)
     with pytest.raises(ConfigError, match=r"render\.shadow_rays"):
         cfg(shadow_rays="octree")
+    # "auto" (the default) never errs: the grid where every light is directional, else the BVH
+    assert cfg().shadow_source == "grid" and cfg().render.shadow_rays == "auto"
+    raw["render"] = {}
+    assert config_from_dict(raw).shadow_source == "bvh"
+    for shadows in ("volume", "avsm"):
+        assert cfg(shadows=shadows).shadow_source == shadows
     with pytest.raises(ConfigError, match=r"render\.light_grid: a 2048 x 2048 light grid needs"):
         prepare_grid(scene_.prims, scene_.lights, 2048, 1)
 

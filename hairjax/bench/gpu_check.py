@@ -46,7 +46,8 @@ def jobs(quick: bool):
     ref = paper_numbers.REFERENCE["Straight"][0]
     curly = paper_numbers.CONE["Curly"][2][0]
     return [
-        ("straight cone 2x2", real, image + ["render.method=cone", "render.rate=2"], cone),
+        ("straight cone 2x2", real,
+         image + ["render.method=cone", "render.rate=2", "render.shadow_rays=bvh"], cone),
         ("straight cone 2x2, light grid", real,
          image + ["render.method=cone", "render.rate=2", "render.shadow_rays=grid"], cone),
         ("straight ray 4x4", real, image + ["render.method=ray", "render.rate=4"], None),

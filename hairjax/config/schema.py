@@ -177,10 +177,11 @@ class RenderConfig:
                       "directional light, or an adaptive volumetric shadow map per directional "
                       "light (segments splatted to light-space texels, compressed "
                       "transmittance curves)")
-    shadow_rays: str = _f("bvh", choice("bvh", "grid"), "shadows = \"rays\": what the shadow "
-                          "rays walk to find the hair they cross: the BVH, or a light-space grid "
-                          "per directional light whose texels list the segments over them (the "
-                          "same hits)")
+    shadow_rays: str = _f("auto", choice("auto", "bvh", "grid"), "shadows = \"rays\": what the "
+                          "shadow rays walk to find the hair they cross: the BVH (the paper's), "
+                          "or a light-space grid per directional light whose texels list the "
+                          "segments over them (the same hits, about 2x faster); auto: the grid "
+                          "when every light is directional, else the BVH")
     light_grid: int = _f(0, integer(0, 2048), "shadow_rays = \"grid\": texels per light-space "
                          "axis (0: the finest power of two at which a segment covers at most 20 "
                          "texels on average, 10 where the grid's sort keys cannot pack its "
@@ -254,9 +255,14 @@ class Config:
     def shadow_source(self) -> str:
         """The light-transmittance source this config renders with (``hairjax.shadows``), the
         one rule over ``render.shadows`` and ``render.shadow_rays``: "volume" or "avsm" (a
-        shadow map), else the shadow rays' walk, "bvh" or "grid"."""
+        shadow map), else the shadow rays' walk, "bvh" or "grid" ("auto": the grid where every
+        light is directional)."""
         r = self.render
-        return r.shadows if r.shadows != "rays" else r.shadow_rays
+        if r.shadows != "rays":
+            return r.shadows
+        if r.shadow_rays == "auto":
+            return "grid" if all(lt.kind == "directional" for lt in self.lights) else "bvh"
+        return r.shadow_rays
 
     def to_dict(self) -> dict:
         """The full resolved config as plain JSON-able data (``config_from_dict`` inverts it)."""
