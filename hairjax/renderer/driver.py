@@ -15,6 +15,8 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh
+from jax.sharding import PartitionSpec as P
 
 from hairjax import shadows
 from hairjax.config import Config
@@ -23,7 +25,6 @@ from hairjax.renderer import stages
 from hairjax.renderer.prepare import Scene, prepare
 from hairjax.renderer.result import RenderResult, Status
 from hairjax.renderer.tiles import Tile, pixel_mean, pixel_rows, plan_tiles, tiles
-from hairjax.shadows import TransmitOptions
 
 # prepare and Scene are part of the entry point (prepare once, render many configs of it),
 # RenderResult and Status what it returns.
@@ -31,13 +32,12 @@ __all__ = ["RenderResult", "Scene", "Status", "compile_stats", "prepare", "rende
            "spread_pass", "trace_args"]
 
 
-def _specs():
-    from jax.sharding import PartitionSpec as P
-
-    rep, split = P(), P("d")
-    return {"trace": ((rep, rep, rep, split, split, split, rep, rep), split),
-            "transmittance": ((rep, rep, rep, split), (split, split)),
-            "shading": ((rep, rep, split, split, rep), (split, split))}
+# Each pass's (in_specs, out_specs) over the device axis "d": the scene replicated, the samples
+# (the tile's pixel ids and everything per sample) split.
+_REP, _SPLIT = P(), P("d")
+_SPECS = {"trace": ((_REP, _REP, _REP, _SPLIT, _SPLIT, _SPLIT, _REP, _REP), _SPLIT),
+          "transmittance": ((_REP, _REP, _REP, _SPLIT), (_SPLIT, _SPLIT)),
+          "shading": ((_REP, _REP, _SPLIT, _SPLIT, _REP), (_SPLIT, _SPLIT))}
 
 
 def spread_pass(name, fn, devices):
@@ -50,9 +50,7 @@ def spread_pass(name, fn, devices):
     """
     if len(devices) == 1:
         return fn
-    from jax.sharding import Mesh
-
-    ins, outs = _specs()[name]
+    ins, outs = _SPECS[name]
     mesh = Mesh(np.array(devices), ("d",))
     return jax.shard_map(fn, mesh=mesh, in_specs=ins, out_specs=outs, check_vma=False)
 
@@ -109,7 +107,7 @@ def render(cfg: Config, scene: Scene | None = None, *, progress=False, plain=Fal
     # The transmittance pass's source (the BVH, a light grid or a shadow map), built here once
     # per render, not per tile: its build counts as transmittance time.
     source, info = shadows.prepare(cfg.shadow_source, scene.tree, scene.prims, scene.lights, r)
-    transmit = functools.partial(stages.transmit, opts=TransmitOptions.of(r))
+    transmit = functools.partial(stages.transmit, opts=shadows.options(info.kind, r))
     shade = functools.partial(stages.shade, shading=cfg.shading)
     keys = tuple(compiled_passes.pass_key(f) for f in (trace, transmit, shade))
     trace, transmit, shade = (spread_pass(n, f, devices) for n, f in (

@@ -42,6 +42,7 @@ __all__ = [
     "SourceInfo",
     "TransmitOptions",
     "light_frames",
+    "options",
     "prepare",
     "prepare_grid",
     "prepare_maps",
@@ -64,3 +65,13 @@ def prepare(kind: str, tree, prims, lights, render) -> tuple[Source, SourceInfo]
     if kind == "avsm":
         return prepare_maps(prims, lights, render.avsm_resolution, render.avsm_nodes)
     raise ValueError(f"shadows.prepare: unknown kind {kind!r} (one of {', '.join(KINDS)})")
+
+
+def options(kind: str, render) -> TransmitOptions:
+    """The transmittance pass's options for a ``kind`` source: what it reads of ``render``.
+    A shadow map casts no rays, so the rays' threshold and lane pool stay at their defaults
+    there: a setting a pass never reads must not key its compiled code (``renderer.compiled``)."""
+    opts = TransmitOptions.of(render)
+    if kind in ("bvh", "grid"):
+        return opts
+    return TransmitOptions(min_weight=opts.min_weight)
