@@ -148,6 +148,11 @@ def test_table6_reduction_matches_the_per_pixel_counts(ci):
             100 * (1 - h["prim_tests_per_sample"] / a["prim_tests_per_sample"]))
     ours = _md_rows(ci["md"]["table6"], "Scene")[1]
     assert ours[2] == f"{row['ray']['prim']['reduction_percent']:.0f}%"
+    # its header names what it renders (per BVH), not a reference it never renders
+    (ref,) = [r for r in _md_rows(ci["md"]["table6"], "quantity") if r[0] == "reference"]
+    assert ref[1].startswith("none rendered: per BVH, stochastic 4x4, 1 frame(s) and cone")
+    (ref2,) = [r for r in _md_rows(ci["md"]["table2"], "quantity") if r[0] == "reference"]
+    assert ref2[1].startswith("stochastic ")
 
 
 def test_renders_only_what_each_table_needs(ci):

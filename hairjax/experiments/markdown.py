@@ -67,6 +67,11 @@ def header(res: dict) -> str:
              f"{paper.SETTINGS['gpu']}, 1024x1024.")
     ref = (f"stochastic {spec['reference_rate']}x{spec['reference_rate']}, "
            f"{spec['repeats']} frame(s)")
+    if spec["table"] in ("table5", "table6") and res["rows"]:  # they compare BVHs, not images
+        done = [f"{'stochastic ' if m == 'ray' else 'cone '}{c['rate']}x{c['rate']}, "
+                f"{c.get('frames', 1)} frame(s)" for m in spec["methods"]
+                if (c := res["rows"][0].get(m))]
+        ref = "none rendered: per BVH, " + " and ".join(done)
     lines = [f"# {title}", "", intro, "",
              _table(["quantity", "ours", "paper"], [
                  ["image", img + (f" (pixel footprint {foot:g}x the paper's)" if foot != 1 else

@@ -285,7 +285,8 @@ def tests_table(run: Runner) -> dict:
                 th = float(h.tests[..., i].mean()) / h.spp
                 per[kind] = {"aabb_per_sample": ta, "hybrid_per_sample": th,
                              "reduction_percent": 100.0 * (1.0 - th / ta) if ta else None}
-            row[m] = {"rate": a.rate, **per, "keys": {"aabb": a.key, "hybrid": h.key}}
+            row[m] = {"rate": a.rate, "frames": len(pairs[(m, "aabb")]), **per,
+                      "keys": {"aabb": a.key, "hybrid": h.key}}
         rows.append(row)
         run.release(scene)
     return {"rows": rows}
