@@ -4,6 +4,7 @@
     cone            cone tracer vs the stochastic reference: time, RMS, equivalent rate
     extremes_report every extreme case of the oracle suite, with its largest error
     first_render    ``hairjax render`` timed in fresh processes, cold and warm XLA cache
+    frame_time      the whole-frame time estimate of the tables against every pixel rendered
     gpu_check       a short GPU run of the paper's scenes (timings and status per job)
     peer            hairjax vs Mitsuba 3 on the same hair, camera and lights
     profile_passes  exclusive XLA op times of each render pass, from profiler events
