@@ -106,9 +106,43 @@ def test_table2_and_3_layout_and_values(ci):
     assert rules and "(a) paper: RMS against reference frame 0 <= 1.5%" in ci["md"]["table2"]
     head_r = _md_rows(ci["md"]["table2"].split("(c) equal error")[1], "Scene")[0]
     assert head_r[:3] == ["Scene", "(a) paper", "(b) strict"]
-    head3 = _md_rows(ci["md"]["table3"], "Scene")[0]
+    head3, _, *more = _md_rows(ci["md"]["table3"], "Scene")
     assert head3[2:4] == ["2x2 time", "2x2 RMS"]
+    # the second cone variant: its own row, its own equivalence by every rule
+    (row3,) = ci["res"]["table3"]["rows"]
+    v = row3["variants"]["analytic"]
+    assert [c["coverage"] for c in v["cones"]] == ["analytic"] and v["cones"][0]["rate"] == 2
+    assert set(v["rules"]) == {"paper", "strict", "equal_error"}
+    assert v["equivalent_rate"] == (2 if v["cones"][0]["equivalent"] else None)
+    (vrow,) = [r for r in more if r[1] == "ours (analytic)"]
+    assert vrow[3].endswith(f"{v['cones'][0]['rms']:.2f}%")
+    assert v["cones"][0]["rms"] != row3["cones"][-1]["rms"]  # a different cone, not a copy
     assert ci["res"]["table3"]["spec_sweep"] == [1, 2]
+
+
+def test_times_are_the_whole_frames_estimated_from_a_strided_sample(ci):
+    from hairjax.experiments import frame_time
+
+    r2 = ci["res"]["table2"]
+    recs = {r["key"]: r for r in r2["renders"]}
+    for rec in recs.values():
+        ft = rec["frame_time"]  # every window render is also timed on the frame's sample
+        assert ft["frame_pixels"] == 512 * 512
+        spp = rec["rate"] ** 2
+        assert ft["sample_pixels"] == len(frame_time.sample_pixels(512, 512, rec["rate"],
+                                                                   min_samples=4096))
+        assert ft["sample_pixels"] * spp >= 4096
+        assert ft["seconds"] == pytest.approx(
+            ft["per_frame"] + (ft["sample_seconds"] - ft["per_frame"]) * 512 * 512
+            / ft["sample_pixels"])
+        assert rec["config"]["render"]["rate"] == rec["rate"]  # the resolved config rides along
+        assert rec["timings"]["total"] > 0  # the window sample's own time, kept apart
+    (row,) = r2["rows"]
+    refs = [recs[k] for k in row["reference"]["keys"]]
+    assert row["reference"]["mean_seconds"] == pytest.approx(
+        sum(r["frame_time"]["seconds"] for r in refs) / len(refs))
+    assert "Times are the whole 512x512 frame's, estimated from a render of a strided " \
+        "sample" in ci["md"]["table2"]
 
 
 def test_table4_shares_add_up(ci):
@@ -160,8 +194,10 @@ def test_renders_only_what_each_table_needs(ci):
     # table2: two reference frames, the two cone rates, two ray points, an AABB BVH only
     assert counts["table2"] == {"rendered": 6, "cached": 0, "prepared": 1}
     assert {r["bvh"] for r in ci["res"]["table2"]["renders"]} == {"aabb"}
-    # table3 and 4 search the same renders; table6 uses table5's
-    for t in ("table3", "table4", "table6"):
+    # table3 and 4 search the same renders, table3 adds its second cone variant (analytic at
+    # its one rate); table6 uses table5's
+    assert counts["table3"] == {"rendered": 1, "cached": 4, "prepared": 1}
+    for t in ("table4", "table6"):
         assert counts[t]["rendered"] == 0 and counts[t]["prepared"] == 0
     # table5: the hybrid ray frames and the hybrid cone; the BVHs (the hybrid in both OBB
     # layouts) built for their sizes
@@ -169,7 +205,10 @@ def test_renders_only_what_each_table_needs(ci):
     # and --figures: Figure 1's whole frame of the scene at its cone rate, and the detail
     # sheet's centred crop of the frame (a window sample is no contiguous image) at both cone
     # rates and the reference, each a scene of its own prepared
-    assert ci["calls"] == {"prepare": 6, "render": 13}
+    # table3's analytic variant (one more scene prepared); each of the 10 window renders also
+    # renders the frame's strided sample for its time, and the reference's frame 0 a discarded
+    # warm-up before it
+    assert ci["calls"] == {"prepare": 7, "render": 13 + 1 + 10 + 1}
 
 
 def test_rerun_takes_every_render_from_the_cache(ci, monkeypatch, tmp_path, capsys):
@@ -357,7 +396,7 @@ def test_table4_shadow_option_compares_the_same_render_with_other_shadows():
     from hairjax.experiments import markdown
 
     def frame(trans, value):
-        return SimpleNamespace(timings={"shading": 1.0, "transmittance": trans, "trace": 2.0},
+        return SimpleNamespace(phases={"shading": 1.0, "transmittance": trans, "trace": 2.0},
                                seconds=3.0 + trans, image=np.full((4, 4, 3), value))
 
     asked = []

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from hairjax.experiments import paper_numbers as paper
 from hairjax.experiments.equivalence import RULES, describe_speedup
+from hairjax.experiments.frame_time import BLOCK
 from hairjax.experiments.spec import PAPER_ROWS
 from hairjax.experiments.tables import PHASES
 
@@ -45,6 +46,17 @@ def _table(head: list[str], rows: list[list[str]]) -> str:
     return "\n".join(out)
 
 
+def times_basis(spec: dict) -> str:
+    """What the tables' times measure, in one sentence."""
+    if spec.get("windows") and spec.get("frame_samples"):
+        return (f"Times are the whole {spec['width']}x{spec['height']} frame's, estimated from "
+                f"a render of a strided sample of it ({BLOCK}x{BLOCK}-pixel blocks, at least "
+                f"{spec['frame_samples']:,} samples) scaled to its pixels, the light grid's or "
+                "shadow map's build counted once (`experiments/frame_time.py`); errors come "
+                "from the windows. Compilation is excluded.")
+    return "Times are the rendered pixels' own, compilation excluded."
+
+
 def header(res: dict) -> str:
     spec, env = res["spec"], res["environment"]
     title = spec["title"] or CAPTIONS[spec["table"]]
@@ -62,7 +74,7 @@ def header(res: dict) -> str:
     intro = (f"Preset **`{res['preset']}`** (`{res['command']}`), {res['created']}; "
              f"{env['backend']} backend ({env['device']}, {env['cpus']} CPUs), jax {env['jax']}; "
              f"renderer git {res.get('git', 'unknown')}, source hash {res['code']} (rays "
-             f"{res.get('code_ray', res['code'])}). Times exclude jit compilation; cone times "
+             f"{res.get('code_ray', res['code'])}). {times_basis(spec)} Cone times "
              f"are medians of {spec['timing_repeats']} timing run(s), min-max beside them. Paper: "
              f"{paper.SETTINGS['gpu']}, 1024x1024.")
     ref = (f"stochastic {spec['reference_rate']}x{spec['reference_rate']}, "
@@ -141,6 +153,18 @@ def cone_sweep(res: dict) -> str:
         ours += [_spread(ref), _s(ref["mean_seconds"]), _s(ref["variation_seconds"]),
                  _rate(eq), f"{row['speedup_at_equivalence']:.2f}" if eq else "—"]
         body.append(ours)
+        for cov, v in (row.get("variants") or {}).items():  # the other cone variants' rows
+            vc = {c["rate"]: c for c in v["cones"]}
+            cells = [row["scene"], f"ours ({cov})"]
+            for r in cols:
+                c = vc[r]
+                star = "* " if v["equivalent_rate"] == r else ""
+                cells += [_spread(c), star + _pct(c["rms"]), f"{c['flip']:.4f}",
+                          f"{c['ssim']:.4f}"]
+            veq = v["equivalent_rate"]
+            cells += ["—", "—", "—", _rate(veq),
+                      f"{v['speedup_at_equivalence']:.2f}" if veq else "—"]
+            body.append(cells)
         name = _row_name(row)
         if name in paper.CONE:
             pe = paper.EQUIVALENT_RATE[name]
@@ -153,7 +177,8 @@ def cone_sweep(res: dict) -> str:
             body.append(theirs)
     out = [_table(head, body), "",
            f"`*`: the lowest rate equivalent to the reference by {res['equivalence_rule']} "
-           "(searched over " + ", ".join(f"{r}x{r}" for r in res["spec_sweep"]) + "). Errors "
+           "(searched over " + ", ".join(f"{r}x{r}" for r in res["spec_sweep"]) + "; the "
+           "other cone variants' rows, `ours (VARIANT)`, over their columns). Errors "
            "against reference frame 0. Speedup: the reference's median time over the cone's "
            "median time at that rate. Variation: standard deviation of the reference frames' "
            "times; times are median (min-max)."]
@@ -168,15 +193,19 @@ def cone_sweep(res: dict) -> str:
         f"(c) {r}x{r}: FLIP / RMS" for r in cols]
     body2 = []
     for row in res["rows"]:
-        ru, ref = row["rules"], row["reference"]
+        ref = row["reference"]
         fr = ("—" if ref["seed_rms_mean"] is None else
               f"{ref['seed_rms_mean']:.3f}% / {ref['seed_flip_mean']:.4f}")
-        cells = [row["scene"], _margin(ru["paper"]), _margin(ru["strict"]), fr]
-        for r in cols:
-            e = _equal_error(row, r)
-            cells.append(f"{describe_speedup(e.get('flip', {}))} / "
-                         f"{describe_speedup(e.get('rms', {}))}")
-        body2.append(cells)
+        named = [(row["scene"], row)] + [(f"{row['scene']} ({cov})", v) for cov, v in
+                                         (row.get("variants") or {}).items()]
+        for label, src in named:
+            ru = src["rules"]
+            cells = [label, _margin(ru["paper"]), _margin(ru["strict"]), fr]
+            for r in cols:
+                e = _equal_error(src, r)
+                cells.append(f"{describe_speedup(e.get('flip', {}))} / "
+                             f"{describe_speedup(e.get('rms', {}))}")
+            body2.append(cells)
     out.append(_table(head2, body2))
     extra = [p for p in res["points"] if p["method"] == "ray" or (
         p["coverage"] not in (None, spec["coverage"][0]))]

@@ -24,9 +24,10 @@ import numpy as np
 
 from hairjax.config import config_from_dict
 from hairjax.errors import ConfigError
+from hairjax.experiments import frame_time
 from hairjax.experiments.cache import RenderCache, environment, render_key
 from hairjax.experiments.metrics import rms_percent
-from hairjax.experiments.spec import PAPER_ROWS, SCENE_DIR, Spec
+from hairjax.experiments.spec import CONE_VARIANTS, PAPER_ROWS, SCENE_DIR, Spec
 from hairjax.experiments.windows import Windows, sample_windows
 from hairjax.renderer import driver, tiles
 from hairjax.scene import load_hair
@@ -73,6 +74,11 @@ class Render:
     strands: int
     cached: bool
     exr: str
+    # the whole frame's estimated times (``frame_time.FrameTime.to_dict``) when the render is a
+    # window sample timed on a strided sample of the frame; ``timings`` are then the window
+    # sample's own
+    frame_time: dict | None = None
+    config: dict | None = None  # the resolved render config (``Config.to_dict``)
     image: np.ndarray | None = None
     alpha: np.ndarray | None = None
     tests: np.ndarray | None = None
@@ -83,7 +89,18 @@ class Render:
 
     @property
     def seconds(self) -> float:
+        """The render's seconds as the tables compare them: the whole frame's (estimated from
+        its strided sample when the render is a window sample), compilation excluded."""
+        if self.frame_time is not None:
+            return float(self.frame_time["seconds"])
         return float(self.timings["total"])
+
+    @property
+    def phases(self) -> dict:
+        """Seconds per phase (trace, transmittance, shading) on the same basis as ``seconds``."""
+        if self.frame_time is not None:
+            return self.frame_time["phases"]
+        return {p: self.timings[p] for p in ("trace", "transmittance", "shading")}
 
     def record(self) -> dict:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
@@ -232,8 +249,8 @@ class Runner:
             tile_samples = self.tile_samples(scene, method, rate)
         render = {**raw.get("render", {}), "method": method, "rate": rate, "bvh": bvh,
                   "seed": seed, "tile_samples": tile_samples}
-        if coverage is not None:
-            render["coverage"] = coverage
+        if coverage is not None:  # a cone variant: its render settings
+            render.update(CONE_VARIANTS[coverage])
         if obb_storage is not None:
             render["obb_storage"] = obb_storage
         render["shadows"] = shadows or self.spec.shadows[0]
@@ -262,7 +279,8 @@ class Runner:
         cfg = self.config(scene, bvh, method, rate, coverage, seed, shadows=shadows)
         wins = self.windows
         key = render_key(cfg, frame, None if wins is None else {
-            **wins.describe(), "origins": wins.origins.tolist()})
+            **wins.describe(), "origins": wins.origins.tolist(),
+            "frame_samples": self.spec.frame_samples, "frame_block": frame_time.BLOCK})
         if key in self._renders and self._renders[key].image is not None:
             return self._renders[key]
         hit = self.cache.get(key)
@@ -283,11 +301,16 @@ class Runner:
                                        pixels=wins.pixel_ids())
                 result = dataclasses.replace(result, **{k: wins.mosaic(v)
                                                         for k, v in result.arrays().items()})
+            extra = {}
+            if wins is not None and self.spec.frame_samples:
+                extra["frame_time"] = self.frame_time(cfg, self.prepared(scene, bvh),
+                                                      warm_up=method == "ray" and frame == 0
+                                                      and rate == self.spec.reference_rate)
             self.render_seconds += time.perf_counter() - t0
             self.counts["rendered"] += 1
             meta = result.meta()
             meta.update(config=cfg.to_dict(), frame=frame, environment=environment(),
-                        created=time.strftime("%Y-%m-%dT%H:%M:%S"))
+                        created=time.strftime("%Y-%m-%dT%H:%M:%S"), **extra)
             exr = self.cache.put(key, result, meta)
             r = self._record(key, cfg, meta, False, exr, result.arrays())
         self.log(f"{what}: {r.seconds:.2f} s" + (" (cached)" if r.cached else ""))
@@ -296,13 +319,28 @@ class Runner:
         self._renders[key] = r
         return r
 
+    def frame_time(self, cfg, scene, warm_up=False) -> dict:
+        """The whole frame's times of ``cfg`` (``frame_time.FrameTime.to_dict``): a render of
+        the strided sample (``spec.frame_samples``), scaled. It runs in the window render's
+        tiles (shared ones compile nothing new); its samples fill them, so padding is at most
+        the last tile's. ``warm_up``: one discarded render first (the reference's frame 0 would
+        otherwise be the first run after compiling, and slower than the frames after it)."""
+        w, h = cfg.image.width, cfg.image.height
+        ids = frame_time.sample_pixels(w, h, cfg.render.rate,
+                                       min_samples=self.spec.frame_samples)
+        if warm_up:
+            driver.render(cfg, scene, pixels=ids)
+        res = driver.render(cfg, scene, pixels=ids, progress=self.progress)
+        return frame_time.estimate(res.timings, res.shadows, len(ids), w * h).to_dict()
+
     def _record(self, key, cfg, meta, cached, exr, arrays) -> Render:
         rr = cfg.render
         return Render(key=key, scene=cfg.name, bvh=rr.bvh, method=rr.method, rate=rr.rate,
-                      coverage=rr.coverage if rr.method == "cone" else None, seed=rr.seed,
+                      coverage=cone_variant(rr) if rr.method == "cone" else None, seed=rr.seed,
                       frame=int(meta.get("frame", 0)), timings=meta["timings"],
                       counters=meta["counters"], status=meta["status"], bvh_stats=meta["bvh"],
                       strands=int(meta["strands"]), cached=cached, exr=str(exr),
+                      frame_time=meta.get("frame_time"), config=meta.get("config"),
                       image=np.asarray(arrays["image"]), alpha=np.asarray(arrays["alpha"]),
                       tests=np.asarray(arrays["tests"]))
 
@@ -334,6 +372,13 @@ class Runner:
 
     def records(self) -> list[dict]:
         return [r.record() for r in self._renders.values()]
+
+
+def cone_variant(render) -> str:
+    """The cone variant (``spec.CONE_VARIANTS``) a ``RenderConfig`` renders."""
+    if render.coverage == "analytic" and render.composite == "mask":
+        return "mask"
+    return render.coverage
 
 
 def _read_toml(path: Path) -> dict:

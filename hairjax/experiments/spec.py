@@ -40,6 +40,9 @@ from hairjax.errors import ConfigError
 
 __all__ = ["PRESETS", "SCENE_DIR", "TABLES", "Spec", "load_spec", "scene_names", "spec_from_dict"]
 
+# cone variants (``coverage``) -> their render settings
+CONE_VARIANTS = {"rays5": {"coverage": "rays5"}, "analytic": {"coverage": "analytic"},
+                 "mask": {"coverage": "analytic", "composite": "mask"}}
 TABLES = ("table2", "table3", "table4", "table5", "table6")
 PRESETS = ("ci", "cpu", "paper")
 SCENE_DIR = Path(__file__).resolve().parents[2] / "configs" / "scenes"
@@ -131,10 +134,13 @@ class Spec:
     bvh: tuple[str, ...] = _f(("aabb",), _list_of(_member(("aabb", "hybrid")),
                                                 "\"aabb\" / \"hybrid\""),
                               "BVH variants: one for table2/3/4, both for table5/6")
-    coverage: tuple[str, ...] = _f(("rays5",), _list_of(_member(("rays5", "analytic")),
-                                                      "\"rays5\" / \"analytic\""),
-                                   "cone coverage modes: the first makes the table, the others "
-                                   "add error-vs-time points")
+    coverage: tuple[str, ...] = _f(("rays5",), _list_of(_member(CONE_VARIANTS),
+                                                      "\"rays5\" / \"analytic\" / \"mask\""),
+                                   "cone variants: rays5 (the paper's 5 rays), analytic (the "
+                                   "exact area), mask (the exact area with the coverage-mask "
+                                   "composite); the first makes the table's columns, each other "
+                                   "adds rows with its own rules (table2/3) and error-vs-time "
+                                   "points")
     shadows: tuple[str, ...] = _f(("rays",), _list_of(_member(("rays", "avsm", "volume")),
                                                     "\"rays\" / \"avsm\" / \"volume\""),
                                   "light transmittance: table4 shows each option's phase shares "
@@ -153,6 +159,10 @@ class Spec:
                           "than the other reference frames")
     equivalence_threshold: float = _f(1.5, number(0.0, lo_open=True), "percent RMS of the paper "
                                       "rule")
+    frame_samples: int = _f(1 << 18, integer(0, 1 << 26), "with windows: each render is also "
+                            "timed on a strided sample of the whole frame holding at least this "
+                            "many samples, scaled to the frame's pixels (the tables' times; "
+                            "experiments/frame_time.py); 0: a render's times are its windows' own")
     share_tiles: bool = _f(False, BOOL, "pad every render of a method to the tile of its "
                            "highest rate, so that all its rates share compiled passes (far less "
                            "compiling; the padding adds ~1-3 us per padded sample to the lower "

@@ -46,7 +46,7 @@ def reference_stats(run: Runner, scene: str, bvh: str) -> dict:
     wins = run.windows
     frame_err = [error_metrics(refs[0].image, r.image, wins) for r in refs[1:]]
     mean_image = np.mean([np.asarray(r.image, np.float64) for r in refs], axis=0)
-    phases = {p: sum(r.timings[p] for r in refs) for p in PHASES}
+    phases = {p: sum(r.phases[p] for r in refs) for p in PHASES}
     rms = [e["rms"] for e in frame_err]
     return {"rate": s.reference_rate, "frames": len(refs), "keys": [r.key for r in refs],
             **_times(refs), "mean_seconds": mean_time(refs),
@@ -72,7 +72,7 @@ def cone_point(run: Runner, scene, bvh, rate, ref, coverage=None) -> dict:
     vs_mean = error_metrics(ref["mean_image"], rs[0].image, run.windows)
     p = {"rate": rate, "spp": rate * rate, "coverage": rs[0].coverage, **times, **err,
          "vs_mean": vs_mean, "keys": [r.key for r in rs],
-         "phase_seconds": {p: sum(r.timings[p] for r in rs) for p in PHASES},
+         "phase_seconds": {p: sum(r.phases[p] for r in rs) for p in PHASES},
          "alpha_mean": float(rs[0].alpha.mean()),
          "overflow_samples": sum(r.status["fragment_overflow_samples"] for r in rs)}
     p["equivalent"] = passes(run.spec, p, ref)
@@ -137,10 +137,16 @@ def cone_sweep(run: Runner) -> dict:
         cols = {r: cone_point(run, scene, bvh, r, ref) for r in s.rates}
         known = dict(cols)
         eq = lowest_equivalent(run, scene, bvh, ref, s.sweep_rates, known)
-        extra = []
-        for cov in s.coverage[1:]:
-            extra += [cone_point(run, scene, bvh, r, ref, cov) for r in s.rates]
         rays = ray_points(run, scene, bvh, ref)
+        variants, extra = {}, []
+        for cov in s.coverage[1:]:  # the other cone variants: rows of their own, all rules
+            pts = [cone_point(run, scene, bvh, r, ref, cov) for r in s.rates]
+            v_eq = next((p["rate"] for p in pts if p["equivalent"]), None)
+            variants[cov] = {"cones": pts, "equivalent_rate": v_eq,
+                             "rules": rules(s, pts, ref, rays),
+                             "speedup_at_equivalence": next(
+                                 (p["speedup"] for p in pts if p["rate"] == v_eq), None)}
+            extra += pts
         cones = [known[r] for r in sorted(known)]
         for p in [*cones, *extra]:
             points.append({"scene": scene, "method": "cone", "seconds": p["median_seconds"],
@@ -149,7 +155,7 @@ def cone_sweep(run: Runner) -> dict:
         points += [{"scene": scene, "coverage": None, **p} for p in rays]
         rows.append({"scene": scene, "reference": _ref_public(ref), "cones": cones,
                      "columns": list(s.rates), "equivalent_rate": eq,
-                     "rules": rules(s, cones, ref, rays),
+                     "rules": rules(s, cones, ref, rays), "variants": variants,
                      "speedup_at_equivalence": known[eq]["speedup"] if eq else None})
         run.release(scene)
     return {"rows": rows, "points": points}
@@ -189,8 +195,8 @@ def shadow_option(run: Runner, scene: str, bvh: str, rate: int, shadows: str) ->
     for method, r, count in (("ray", s.reference_rate, 1), ("cone", rate, s.timing_repeats)):
         base = run.frames(scene, bvh, method, r, count)
         alt = run.frames(scene, bvh, method, r, count, shadows=shadows)
-        sec = {p: statistics.median(x.timings[p] for x in alt) for p in PHASES}
-        base_sec = {p: statistics.median(x.timings[p] for x in base) for p in PHASES}
+        sec = {p: statistics.median(x.phases[p] for x in alt) for p in PHASES}
+        base_sec = {p: statistics.median(x.phases[p] for x in base) for p in PHASES}
         err = error_metrics(base[0].image, alt[0].image, run.windows)
         out[method] = {"rate": r, "percent": _shares(sec), **_times(alt),
                        "phase_seconds": sec, "base_phase_seconds": base_sec,
@@ -258,7 +264,7 @@ def bvh_table(run: Runner) -> dict:
         pairs = _pair_renders(run, scene)
         for m in s.methods:
             a, h = pairs[(m, "aabb")], pairs[(m, "hybrid")]
-            trace = [statistics.median(r.timings["trace"] for r in x) for x in (a, h)]
+            trace = [statistics.median(r.phases["trace"] for r in x) for x in (a, h)]
             ta, th = _times(a), _times(h)
             row[m] = {"rate": a[0].rate, "aabb_seconds": ta["median_seconds"],
                       "hybrid_seconds": th["median_seconds"], "aabb_times": ta,
