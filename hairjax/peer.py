@@ -46,7 +46,7 @@ __all__ = ["PeerMissing", "cap_estimate", "coverage_stats", "curve_text", "find_
            "scene_dict", "set_variant", "timed_load", "timed_render", "write_curves"]
 
 LLVM_ENV = "DRJIT_LIBLLVM_PATH"
-REFLECTANCE = (0.8, 0.66, 0.4)  # PEER.md's diffuse reflectance
+REFLECTANCE = (0.8, 0.66, 0.4)  # the diffuse reflectance of the Mitsuba scene (docs/peer.md)
 
 
 class PeerMissing(HairjaxError):
@@ -114,7 +114,7 @@ def parse_curves(text: str) -> list[np.ndarray]:
 
 
 def find_libllvm() -> str | None:
-    """A libLLVM >= 19 for Dr.Jit's LLVM backend (Debian's default 15 aborts, see PEER.md)."""
+    """A libLLVM >= 19 for Dr.Jit's LLVM backend (Debian's default 15 aborts; docs/peer.md)."""
     found = []
     for d in ("/usr/lib/x86_64-linux-gnu", "/usr/lib/aarch64-linux-gnu", "/usr/lib64",
               "/usr/lib", "/usr/local/lib"):
@@ -249,7 +249,7 @@ def timed_load(mi, d, repeat):
 
 def timed_render(mi, dr, sc, spp, repeat, seed=0):
     """(alpha [H, W], median seconds, first-call seconds) of ``repeat`` renders after one more
-    (the first llvm call compiles); timed as PEER.md says: render, eval, sync."""
+    (the first llvm call compiles); timed as docs/peer.md says: render, eval, sync."""
     times = []
     for _ in range(repeat + 1):
         t0 = time.perf_counter()

@@ -92,7 +92,7 @@ def test_straight_real_is_peer_view():
     assert c.position == (-0.7984524, 145.086549, 20.484703)
     assert c.target == (-0.7984524, -4.913451, 20.484703)
     assert (c.up, c.fov, c.auto) == ((0.0, 0.0, 1.0), 40.0, False)
-    assert cfg.image.width == cfg.image.height  # PEER's fov is along x: same for a square
+    assert cfg.image.width == cfg.image.height  # a square image: the same fov along x and y
     assert cfg.scene.radius_factor == 0.5
     assert [(lc.direction, lc.intensity) for lc in cfg.lights] == [
         ((-0.4, -0.8, -0.45), 3.0), ((0.7, -0.6, 0.1), 1.0)]

@@ -5,11 +5,11 @@
     python -m hairjax.bench.peer --ref-rate 16 --scenes straight   # measure the 16x16 ref
 
 Needs the ``peer`` extra (``pip install -e ".[peer]"``) and, for ``llvm_ad_rgb``, libLLVM >= 19
-(``apt-get install libllvm19``; found automatically or via DRJIT_LIBLLVM_PATH, see PEER.md).
+(``apt-get install libllvm19``; found automatically or via DRJIT_LIBLLVM_PATH): docs/peer.md.
 
 Both renderers see opaque hair (transparency 0: Mitsuba's diffuse curves are opaque), the same
 curves (``hairjax.peer``: linearcurve points at radius = radius_factor x thickness), the
-hairjax camera (straight.hair: configs/scenes/straight_real.toml, PEER.md's view) and the
+hairjax camera (straight.hair: configs/scenes/straight_real.toml, docs/peer.md's view) and the
 config's two directional lights. Every figure is the median of --repeat runs after the
 compiling call; ratios are hairjax / Mitsuba from this one run (the machine is noisy):
 
@@ -77,7 +77,7 @@ def scene_config(args, which, tmp):
         c = base.camera
         same = (c.position == PEER_VIEW["position"] and c.target == PEER_VIEW["target"]
                 and c.up == PEER_VIEW["up"] and c.fov == PEER_VIEW["fov"])
-        log(f"# straight_real.toml camera {'matches' if same else 'DIFFERS FROM'} PEER.md's view")
+        log(f"# straight_real.toml camera {'matches' if same else 'DIFFERS FROM'} docs/peer.md's view")
         label = "straight.hair"
     else:
         base = config_from_dict({"name": "peer_procedural", "scene": {

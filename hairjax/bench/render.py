@@ -29,7 +29,7 @@ from hairjax.errors import HairjaxError
 from hairjax.renderer.driver import prepare, render
 from hairjax.scene import data_dir
 
-PEER_CAMERA = {  # ../shared/PEER.md's view of straight.hair
+PEER_CAMERA = {  # the peer benchmark's view of straight.hair (docs/peer.md)
     "auto": False,
     "position": [-0.7984524, 145.086549, 20.484703],
     "target": [-0.7984524, -4.913451, 20.484703],

@@ -21,7 +21,7 @@ COMMAND = "python -m hairjax.config.reference > docs/configs.md"
 def reference_markdown() -> str:
     """The config reference table: one row per key, its default, what it allows, its meaning."""
     lines = ["| key | default | allowed | meaning |", "|---|---|---|---|",
-             ("| `lights` | PEER.md's two directional lights | an array of 1..16 tables | "
+             ("| `lights` | two directional lights (docs/peer.md) | an array of 1..16 tables | "
               "`[[lights]]` entries replace the defaults |")]
     tables = [("", Config), *((k + ".", c) for k, c in SECTIONS.items()), ("lights[].",
                                                                           LightConfig)]
@@ -44,7 +44,7 @@ def configs_doc() -> str:
             "error line naming the file, the key and the value.\n\n"
             "`camera` frames the scene's bounding box automatically unless `position` is given; "
             "views are directions from the target toward the camera in a z-up world (`back` = +y, "
-            "PEER.md's view of straight.hair; `front` = -y, the procedural grooms' face; `side` "
+            "the peer benchmark's view of straight.hair, docs/peer.md; `front` = -y, the procedural grooms' face; `side` "
             "= +x; `top` = +z; or `+x`..`-z`, or 3 numbers). Paths in `scene.file` are relative "
             "to the config's folder.\n\n"
             + reference_markdown())

@@ -48,7 +48,8 @@ __all__ = [
 SCENE_NAMES = ("curly", "dark_straight", "natural", "straight", "wavy", "wavy_thin")
 DATA_PREFIXES = ("hairjax-data:", "${HAIRJAX_DATA}")
 # Directions from the target toward the camera, for a z-up world. scenes.py's grooms face -y
-# ("front"); PEER.md's reference view of straight.hair looks from +y, hence the default "back".
+# ("front"); the peer benchmark's view of straight.hair (docs/peer.md) looks from +y, hence the
+# default "back".
 VIEWS = {"front": (0.0, -1.0, 0.0), "back": (0.0, 1.0, 0.0), "side": (1.0, 0.0, 0.0),
          "top": (0.0, 0.0, 1.0), "+x": (1.0, 0.0, 0.0), "-x": (-1.0, 0.0, 0.0),
          "+y": (0.0, 1.0, 0.0), "-y": (0.0, -1.0, 0.0), "+z": (0.0, 0.0, 1.0),
@@ -128,7 +129,7 @@ class ImageConfig:
     width: int = _f(512, integer(1, 16384), "pixels")
     height: int = _f(512, integer(1, 16384), "pixels")
     background: tuple[float, float, float] = _f((0.0, 0.0, 0.0), vec3(0.0, 1.0),
-                                                "linear RGB (black as PEER.md's Mitsuba view)")
+                                                "linear RGB (black, as the peer benchmark's Mitsuba scene)")
 
 
 @dataclass(frozen=True)
@@ -204,7 +205,7 @@ class RenderConfig:
 
 @dataclass(frozen=True)
 class LightConfig:
-    """``[[lights]]``: one light; the default config has PEER.md's two directional lights."""
+    """``[[lights]]``: one light; the default config has two directional lights (docs/peer.md)."""
 
     kind: str = _f("directional", choice("directional", "point"), "light type")
     direction: tuple[float, float, float] | None = _f(None, vec3(nonzero=True), "directional: "
