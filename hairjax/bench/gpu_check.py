@@ -1,12 +1,13 @@
 """The prepared GPU check: the paper's renders on one accelerator, against its GTX 780 Ti.
 
-    python -m hairjax.bench.gpu_check --out DIR                # on the GPU machine
-    python -m hairjax.bench.gpu_check --quick --out OUT        # here: tiny procedural jobs, CPU
+    python -m hairjax.bench.gpu_check --out DIR                # on a machine with a GPU
+    python -m hairjax.bench.gpu_check --quick --out OUT        # tiny procedural jobs, on a CPU
 
-One process, one short run under a time budget (``--budget-s``; a device session has 15 minutes
-in all). Each job prepares its scene (BVH build timed), renders once (compile included: the
-"first" time) and again (the "steady" time), and records node tests per pixel. The jobs, in
-order, each skipped with a line saying so when the budget left cannot hold its estimate:
+One process, one run under a wall-time budget for all jobs together (``--budget-s``, default
+480 s), so that the check fits the time a shared or rented GPU is held for. Each job prepares
+its scene (BVH build timed), renders once (compile included: the "first" time) and again (the
+"steady" time), and records node tests per pixel. The jobs, in order, each skipped with a line
+saying so when the budget left cannot hold its estimate:
 
 1. straight.hair at 1024x1024, cone 2x2, at each ``--lanes`` value (the lane pool's size is a
    CPU-tuned 2048 by default; a GPU wants many more). The fastest lane count serves the rest.
@@ -17,7 +18,7 @@ order, each skipped with a line saying so when the budget left cannot hold its e
 
 It writes ``DIR/gpu.md`` (the table beside the paper's Table 2-3 seconds) and ``DIR/gpu.json``,
 rewritten after every job, so a run cut short still leaves what it measured. straight.hair comes
-from $HAIRJAX_DATA (on the device machine: a copy carried in an ignored folder of the checkout).
+from the data folder ($HAIRJAX_DATA, see the README's Data section).
 """
 
 from __future__ import annotations
