@@ -1,6 +1,5 @@
 """The CLI: `hairjax info` on files, scenes and configs; one-line errors; exit codes."""
 
-import importlib.util
 import json
 import os
 import shutil
@@ -14,10 +13,6 @@ from hairjax import cli, runtime
 from hairjax.errors import ConfigError
 from hairjax.hair import Hair
 
-HAS_HAIRFILE = importlib.util.find_spec("hairjax.hairfile") is not None
-HAS_SCENES = importlib.util.find_spec("hairjax.scenes") is not None
-needs_hairfile = pytest.mark.skipif(not HAS_HAIRFILE, reason="hairjax.hairfile not written yet")
-needs_scenes = pytest.mark.skipif(not HAS_SCENES, reason="hairjax.scenes not written yet")
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "hair" / "straight.hair"
 REAL = Path(os.environ["HAIRJAX_DATA"]) / "straight.hair" if "HAIRJAX_DATA" in os.environ else REAL
 
@@ -52,7 +47,6 @@ def one_line_error(code, out, err):
     return err
 
 
-@needs_hairfile
 def test_info_json_on_a_small_file(capsys, hair_path):
     code, out, err = run(capsys, "info", hair_path, "--json")
     assert code == 0 and err == ""
@@ -68,7 +62,6 @@ def test_info_json_on_a_small_file(capsys, hair_path):
     assert rec["kind"] == "file" and rec["info"] == "two strands"
 
 
-@needs_hairfile
 def test_info_text_on_a_small_file(capsys, hair_path):
     code, out, _ = run(capsys, "info", hair_path)
     assert code == 0
@@ -77,13 +70,11 @@ def test_info_text_on_a_small_file(capsys, hair_path):
     assert "thickness      float32 (7,)" in out
 
 
-@needs_hairfile
 def test_info_with_scale_subsamples_a_file(capsys, hair_path):
     code, out, _ = run(capsys, "info", hair_path, "--scale", "0.5", "--json")
     assert code == 0 and json.loads(out)["strands"] == 1
 
 
-@needs_scenes
 def test_info_on_a_procedural_scene(capsys):
     code, out, _ = run(capsys, "info", "straight", "--scale", "0.01", "--seed", "3", "--json")
     rec = json.loads(out)
@@ -93,7 +84,6 @@ def test_info_on_a_procedural_scene(capsys):
                                              "bytes"}
 
 
-@needs_scenes
 def test_info_on_a_config_uses_its_scene(capsys, tmp_path):
     p = tmp_path / "c.toml"
     p.write_text('[scene]\nprocedural = "wavy_thin"\nscale = 0.002\n')
@@ -103,7 +93,6 @@ def test_info_on_a_config_uses_its_scene(capsys, tmp_path):
     assert rec["strands"] == 20
 
 
-@needs_hairfile
 @pytest.mark.skipif(not REAL.is_file(), reason="shared straight.hair not available")
 def test_info_on_the_real_straight_hair(capsys):
     code, out, _ = run(capsys, "info", REAL, "--json")
@@ -112,7 +101,6 @@ def test_info_on_the_real_straight_hair(capsys):
     assert (rec["strands"], rec["points"], rec["segments"]) == (10000, 160000, 150000)
 
 
-@needs_hairfile
 def test_bad_hair_file_is_one_line_exit_2(capsys, tmp_path):
     p = tmp_path / "bad.hair"
     p.write_bytes(b"HAIX" + bytes(200))
@@ -157,7 +145,6 @@ def test_commands_table_drives_the_parser():
 
 
 @pytest.mark.skipif(shutil.which("hairjax") is None, reason="console script not installed")
-@pytest.mark.skipif(not HAS_SCENES, reason="hairjax.scenes not written yet")
 def test_installed_console_script(tmp_path):
     p = tmp_path / "c.toml"
     p.write_text("[scene]\nscale = 0.001\n[render]\nrate = 99\n")  # bad rate: exit 2

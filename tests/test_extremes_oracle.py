@@ -8,7 +8,6 @@ from extremes_util import case_param, fail_problems
 
 from hairjax.bench import extremes_report
 from hairjax.bench.extremes.cases import CONE_CASES, KERNEL_CASES
-from hairjax.bench.extremes.kernels import HAVE_CONE
 from hairjax.bench.extremes.measure import measure_closest, measure_cone, measure_shadow
 
 
@@ -37,7 +36,6 @@ def test_anyhit_transmittance_matches_oracle(name, variant):
 
 
 
-@pytest.mark.skipif(not HAVE_CONE, reason="cone tracer absent: cone cases not covered")
 @pytest.mark.parametrize("name, coverage", [
     case_param(c, cov, check=f"cone-{cov}") for c in CONE_CASES for cov in ("rays5", "analytic")])
 def test_cone_walk_matches_oracle(name, coverage):

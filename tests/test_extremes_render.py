@@ -14,7 +14,7 @@ from extremes_util import case_param, fail_problems
 
 from hairjax.bench.extremes.cases import CASE, CASES
 from hairjax.bench.extremes.geo import BACKGROUND, LANES, RATE, THRESHOLD, K, R, first_hits
-from hairjax.bench.extremes.kernels import HAVE_CONE, geo_of, prims_of, tree_of
+from hairjax.bench.extremes.kernels import geo_of, prims_of, tree_of
 from hairjax.bench.extremes.renders import measure_render, render_case, render_config
 from hairjax.bench.extremes.scenes import FOV_FAR
 from hairjax.config import LightConfig
@@ -52,7 +52,6 @@ def test_transparency_extremes_render():
     assert opaque.alpha.max() > 0
 
 
-@pytest.mark.skipif(not HAVE_CONE, reason="cone tracer absent")
 def test_cone_render_deterministic_across_runs_and_tile_sizes():
     a = render_case("cone_spread_pixel", "cone")
     b = render_case("cone_spread_pixel", "cone")

@@ -21,15 +21,9 @@ from hairjax.hair import Segments
 from hairjax.renderer import prepare
 from hairjax.traverse.anyhit import shadow_kernel
 from hairjax.traverse.closest import FAR, closest_kernel
+from hairjax.traverse.cone import cone_kernel
 from hairjax.traverse.pool import run_pool
 from hairjax.traverse.prims import Prims
-
-try:  # without the cone tracer the cone cases report "not covered"
-    from hairjax.traverse.cone import cone_kernel
-
-    HAVE_CONE = True
-except ImportError:  # pragma: no cover
-    HAVE_CONE = False
 
 
 @functools.partial(jax.jit, static_argnames=("cutoff",))
