@@ -171,17 +171,17 @@ def test_exact_cutoff_keeps_the_k_nearest_fragments_of_brute_force(coverage):
         idx = idx[np.argsort(depth[i, idx], kind="stable")]
         n = min(K, len(idx))
         with_frags += n > 0
-        got = res["frag_prim"][i]
+        got = res.frag_prim[i]
         assert (got[n:] == -1).all()
         assert sorted(got[:n].tolist()) == sorted(idx[:n].tolist()), i
-        np.testing.assert_allclose(res["frag_t"][i][:n], depth[i, idx[:n]], rtol=1e-6)
+        np.testing.assert_allclose(res.frag_t[i][:n], depth[i, idx[:n]], rtol=1e-6)
         order = np.argsort(got[:n])
-        np.testing.assert_allclose(res["frag_f"][i][:n][order],
+        np.testing.assert_allclose(res.frag_f[i][:n][order],
                                    f[i, np.sort(got[:n])], rtol=1e-5, atol=1e-7)
         # Culled nodes hold fragments never found: only those found and dropped are counted.
-        assert res["overflow"][i] <= max(0, len(idx) - K)
-        assert (res["overflow"][i] > 0) <= (len(idx) > K)
-        assert (res["frag_t"][i][n:] == np.float32(FAR)).all()
+        assert res.overflow[i] <= max(0, len(idx) - K)
+        assert (res.overflow[i] > 0) <= (len(idx) > K)
+        assert (res.frag_t[i][n:] == np.float32(FAR)).all()
     assert with_frags > C // 2
 
 
@@ -198,7 +198,7 @@ def test_at_gets_every_fragment_with_coverage_weighted_transmittance(coverage):
             continue
         checked += 1
         want = np.prod(1.0 - f[i, idx] + f[i, idx] * tau[idx])
-        got = float(atmod.at_total(atmod.ATState(*(a[i] for a in res["at"]))))
+        got = float(atmod.at_total(atmod.ATState(*(a[i] for a in res.at))))
         assert got == pytest.approx(want, rel=1e-5, abs=1e-7)
     assert checked > 10
 
@@ -208,7 +208,7 @@ def test_paper_cutoff_finds_the_nearest_and_only_real_fragments():
     hit, depth, _ = brute_force("analytic")
     for i in range(C):
         idx = np.flatnonzero(hit[i])
-        got = res["frag_prim"][i]
+        got = res.frag_prim[i]
         found = got[got >= 0]
         if len(idx) == 0:
             assert len(found) == 0
@@ -229,14 +229,14 @@ def test_zero_spread_rays5_is_the_ray_walk(variant, rule):
     """tan_half = 0: all 5 spiral rays are the axis ray, f = 1, the same walk as closest-k."""
     ray = ray_walk(variant)
     cone = cone_walk(variant, "rays5", zero=True, rule=rule)
-    np.testing.assert_array_equal(cone["frag_prim"], ray["frag_prim"])
+    np.testing.assert_array_equal(cone.frag_prim, ray.frag_prim)
     # Depths within an ulp or two: a spiral ray's direction d + 0 v is re-normalised.
-    np.testing.assert_allclose(cone["frag_t"], ray["frag_t"], rtol=1e-6)
-    np.testing.assert_array_equal(cone["frag_f"], (ray["frag_prim"] >= 0).astype(np.float32))
-    np.testing.assert_array_equal(cone["tests"], ray["tests"])
-    for a, b in zip(cone["at"], ray["at"]):
+    np.testing.assert_allclose(cone.frag_t, ray.frag_t, rtol=1e-6)
+    np.testing.assert_array_equal(cone.frag_f, (ray.frag_prim >= 0).astype(np.float32))
+    np.testing.assert_array_equal(cone.tests, ray.tests)
+    for a, b in zip(cone.at, ray.at):
         np.testing.assert_allclose(a, b, rtol=1e-6)
-    assert (ray["frag_prim"][:, 0] >= 0).sum() > C // 3
+    assert (ray.frag_prim[:, 0] >= 0).sum() > C // 3
 
 
 def test_zero_spread_analytic_is_the_ray_walk():
@@ -251,18 +251,18 @@ def test_zero_spread_analytic_is_the_ray_walk():
     _, prims, _, (o, d, _) = scene()
     ray = ray_walk("aabb")
     cone = cone_walk("aabb", "analytic", zero=True)
-    same = (cone["frag_prim"] == ray["frag_prim"]).all(axis=1)
+    same = (cone.frag_prim == ray.frag_prim).all(axis=1)
     assert same.mean() >= 0.8, same.mean()
-    np.testing.assert_allclose(cone["frag_t"][same], ray["frag_t"][same], rtol=1e-6)
-    assert set(np.unique(cone["frag_f"]).tolist()) <= {0.0, 1.0}
+    np.testing.assert_allclose(cone.frag_t[same], ray.frag_t[same], rtol=1e-6)
+    assert set(np.unique(cone.frag_f).tolist()) <= {0.0, 1.0}
     p0, p1, r = (np.asarray(a, np.float64) for a in (prims.p0, prims.p1, prims.radius))
     for i in np.flatnonzero(~same):
-        want, got = ray["frag_prim"][i], cone["frag_prim"][i]
+        want, got = ray.frag_prim[i], cone.frag_prim[i]
         for e in (set(want.tolist()) ^ set(got.tolist())) - {-1}:
             # Beyond the other list's full end: pushed in or out by a difference in front.
             mine, other = (cone, ray) if e in got else (ray, cone)
-            if other["frag_prim"][i][-1] >= 0 and (
-                    mine["frag_t"][i][mine["frag_prim"][i] == e][0] >= other["frag_t"][i][-1]):
+            if other.frag_prim[i][-1] >= 0 and (
+                    mine.frag_t[i][mine.frag_prim[i] == e][0] >= other.frag_t[i][-1]):
                 continue
             dist = []
             for pe in (p0[e], p1[e]):
@@ -279,13 +279,13 @@ def test_hybrid_tree_plain_loop_and_one_node_per_step_give_the_same_fragments(co
     plain = cone_walk("aabb", coverage, plain=True)
     single = cone_walk("aabb", coverage, m=1)
     for key in ("frag_t", "frag_prim", "frag_f", "tests", "overflow"):
-        np.testing.assert_array_equal(aabb[key], plain[key])
-        np.testing.assert_array_equal(aabb[key], single[key])
-    np.testing.assert_array_equal(aabb["frag_prim"], hyb["frag_prim"])
-    np.testing.assert_array_equal(aabb["frag_f"], hyb["frag_f"])
-    np.testing.assert_allclose(aabb["frag_t"], hyb["frag_t"], rtol=1e-6)
+        np.testing.assert_array_equal(getattr(aabb, key), getattr(plain, key))
+        np.testing.assert_array_equal(getattr(aabb, key), getattr(single, key))
+    np.testing.assert_array_equal(aabb.frag_prim, hyb.frag_prim)
+    np.testing.assert_array_equal(aabb.frag_f, hyb.frag_f)
+    np.testing.assert_allclose(aabb.frag_t, hyb.frag_t, rtol=1e-6)
     # OBB leaves cull coverage tests that loose AABBs let through.
-    assert hyb["tests"][:, 1].sum() < aabb["tests"][:, 1].sum()
+    assert hyb.tests[:, 1].sum() < aabb.tests[:, 1].sum()
 
 
 # slow: one and NODES_PER_STEP node tests per step are checked against each other above (the
@@ -295,7 +295,7 @@ def test_three_nodes_per_step_give_the_same_fragments():
     aabb = cone_walk("aabb", "rays5")
     three = cone_walk("aabb", "rays5", m=3)
     for key in ("frag_t", "frag_prim", "frag_f", "tests", "overflow"):
-        np.testing.assert_array_equal(aabb[key], three[key])
+        np.testing.assert_array_equal(getattr(aabb, key), getattr(three, key))
 
 
 # One cone (apex 0, axis +z, tan 0.01: disc radius R = 0.1 at depth 10) and a long cylinder of

@@ -315,7 +315,7 @@ def test_mask_visibility_of_the_cone_walks_fragments():
     from test_cone import cone_walk, scene
 
     _, prims, _, (o, d, tan) = scene()
-    prim = cone_walk("aabb", "analytic")["frag_prim"]
+    prim = cone_walk("aabb", "analytic").frag_prim
     v = np.asarray(jax.jit(mask_visibility)(prims, jnp.asarray(o), jnp.asarray(d),
                                             jnp.asarray(tan), jnp.asarray(prim)))
     _frag_vis_checks(v, prim)

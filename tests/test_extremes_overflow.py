@@ -65,7 +65,7 @@ def test_fragments_beyond_k_reach_adaptive_transparency(kernel, name):
     the product over all hits, except on a ray that reports nodes culled beyond its full list
     (the exact cut-off's price), whose total can only be higher."""
     m = overflow_run(name, kernel)
-    total = np.asarray(m["res"]["at"][1])[:, -1].astype(np.float64)
+    total = np.asarray(m["res"].at.trans)[:, -1].astype(np.float64)
     want = np.array([np.prod(geo_of(name).tau[list(t.exact)].astype(np.float64))
                      for t in truth_primary(name)])
     culled = m["culled"] > 0
@@ -130,13 +130,13 @@ def test_paper_cutoff_reports_the_overflow():
     res, within = _paper_walls()
     for i, w in enumerate(within):
         assert len(w) > K
-        np.testing.assert_array_equal(res["frag_prim"][i], w[:K])
-        assert res["overflow"][i] > 0
+        np.testing.assert_array_equal(res.frag_prim[i], w[:K])
+        assert res.overflow[i] > 0
 
 
 def test_paper_cutoff_overflow_count_is_exact():
     """Every hit found beyond the list is counted once: overflow = hits found - k (the walls'
     two hairs per wall are met in either order, so some nearer hits displace kept ones)."""
     res, within = _paper_walls()
-    np.testing.assert_array_equal(res["overflow"], [len(w) - K for w in within])
+    np.testing.assert_array_equal(res.overflow, [len(w) - K for w in within])
 

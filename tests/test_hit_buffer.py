@@ -70,15 +70,14 @@ def walk(kind, cutoff, buf, plain=False):
 def test_buffered_walk_is_bit_identical_to_the_unbuffered_one(kind, cutoff, buf, plain):
     want, _ = walk(kind, cutoff, 0)
     got, flushes = walk(kind, cutoff, buf, plain)
-    assert sorted(got) == sorted(want)
-    for key in want:
-        jax.tree_util.tree_map(
-            functools.partial(np.testing.assert_array_equal, err_msg=key), got[key], want[key])
+    assert type(got) is type(want)
+    for key, g, w in zip(want._fields, got, want):
+        jax.tree_util.tree_map(functools.partial(np.testing.assert_array_equal, err_msg=key), g, w)
     # The scene does what it is for: many hits per ray, full lists, compressed AT ...
-    assert (want["overflow"] > 0).mean() > 0.25
-    assert (np.asarray(want["at"].count) == K).mean() > 0.5
+    assert (want.overflow > 0).mean() > 0.25
+    assert (np.asarray(want.at.count) == K).mean() > 0.5
     if cutoff == "exact":
-        assert (want["culled_full"] > 0).any()
+        assert (want.culled_full > 0).any()
     # ... and buffers that fill during the walk, not only the end-of-walk flush. (The other
     # test files run the default buffer, HIT_BUFFER, against the float64 oracle.)
     assert flushes > 0
@@ -105,16 +104,17 @@ def test_final_drain_of_all_items_equals_each_items_drain(spread):
     n = (rng.integers(0, 3, c) if spread == "few" else np.full(c, b)).astype(np.int32)
     n[:3] = b  # a few full buffers in both cases
     bufs = (jnp.asarray(rng.normal(size=(c, b)), jnp.float32),
-            jnp.asarray(rng.integers(0, 100, (c, b)), jnp.int32))
+            jnp.asarray(rng.integers(0, 100, (c, b)), jnp.int32))  # a pytree: (t, p) per slot
     state = {"h": jnp.asarray(rng.normal(size=c), jnp.float32), "cnt": jnp.zeros(c, jnp.int32)}
 
-    def insert(s, ok, t, p):
+    def insert(s, ok, entry):
+        t, p = entry
         h = jnp.where(ok, s["h"] * 1.5 + t - 0.25 * p, s["h"])
         return {"h": h, "cnt": s["cnt"] + ok.astype(jnp.int32)}
 
     got = jax.jit(lambda: drain_all(state, bufs, jnp.asarray(n), insert))()
-    want = jax.jit(lambda: jax.vmap(lambda s, b0, b1, m: drain(s, (b0, b1), m, insert))(
-        state, *bufs, jnp.asarray(n)))()
+    want = jax.jit(lambda: jax.vmap(lambda s, bb, m: drain(s, bb, m, insert))(
+        state, bufs, jnp.asarray(n)))()
     np.testing.assert_array_equal(np.asarray(got["cnt"]), n)
     for f in state:
         np.testing.assert_array_equal(np.asarray(got[f]), np.asarray(want[f]))

@@ -77,9 +77,15 @@ def np_tree(x):
 
 def assert_same(a, b):
     """Equal outputs of two walks; the ``tests`` counters to within 2 in total (module doc)."""
-    assert np.abs(a["tests"].sum(0) - b["tests"].sum(0)).max() <= 2
-    la, ta = jax.tree_util.tree_flatten({k: v for k, v in a.items() if k != "tests"})
-    lb, tb = jax.tree_util.tree_flatten({k: v for k, v in b.items() if k != "tests"})
+    def counters_and_rest(r):  # a closest-k walk's ``Closest``, or a shadow walk's dict
+        if isinstance(r, dict):
+            return r["tests"], {k: v for k, v in r.items() if k != "tests"}
+        return r.tests, r._replace(tests=None)
+
+    (ca, ra), (cb, rb) = counters_and_rest(a), counters_and_rest(b)
+    assert np.abs(ca.sum(0) - cb.sum(0)).max() <= 2
+    la, ta = jax.tree_util.tree_flatten(ra)
+    lb, tb = jax.tree_util.tree_flatten(rb)
     assert ta == tb
     for x, y in zip(la, lb):
         np.testing.assert_array_equal(x, y)
@@ -144,7 +150,7 @@ def test_closest_and_shadow_walks_are_identical(cutoff):
     out = {s: run(closest_kernel, t, prims, o, d, capacity=R, k=K, cutoff=cutoff)
            for s, t in trees.items()}
     assert_same(out["derived"], out["matrix"])
-    assert (out["derived"]["frag_prim"][:, 0] >= 0).sum() > R // 3  # most rays hit something
+    assert (out["derived"].frag_prim[:, 0] >= 0).sum() > R // 3  # most rays hit something
     if cutoff == "exact":
         tmax = jnp.full((R,), FAR, jnp.float32)
         skip = jnp.full((R,), -1, jnp.int32)
@@ -160,7 +166,7 @@ def test_cone_fragments_are_identical():
     out = {s: run(cone_kernel, t, prims, o, d, tan, capacity=R, k=K, cutoff="paper",
                   coverage="rays5", hit_buffer=0) for s, t in trees.items()}
     assert_same(out["derived"], out["matrix"])
-    assert (out["derived"]["frag_prim"][:, 0] >= 0).sum() > R // 6  # (the 0.3 rule drops many)
+    assert (out["derived"].frag_prim[:, 0] >= 0).sum() > R // 6  # (the 0.3 rule drops many)
 
 
 @pytest.mark.slow  # the closest-k, cone and shadow walks are compared bit for bit above

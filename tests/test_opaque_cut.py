@@ -77,12 +77,12 @@ def walk(opacity, cutoff, cut, variant="hybrid", buf=None):
 
 def weights(res, prims):
     """[R, K] weight x AT visibility of each kept fragment, and [R] alpha (as the shading reads)."""
-    vis = fragment_visibility(jax.tree_util.tree_map(jnp.asarray, res["at"]),
-                              jnp.asarray(res["frag_t"]))
-    prim = np.maximum(res["frag_prim"], 0)
+    vis = fragment_visibility(jax.tree_util.tree_map(jnp.asarray, res.at),
+                              jnp.asarray(res.frag_t))
+    prim = np.maximum(res.frag_prim, 0)
     tau = np.asarray(jax.vmap(jax.vmap(prims.tau))(jnp.asarray(prim)))
-    w = np.where(res["frag_prim"] >= 0, (1.0 - tau) * np.asarray(vis), 0.0)
-    return w, 1.0 - np.asarray(res["at"].trans[:, -1])
+    w = np.where(res.frag_prim >= 0, (1.0 - tau) * np.asarray(vis), 0.0)
+    return w, 1.0 - np.asarray(res.at.trans[:, -1])
 
 
 # exact-aabb is slow: the cut is the sink's, whatever the tree's leaf boxes; [paper-hybrid]
@@ -95,8 +95,8 @@ def test_all_opaque_image_is_unchanged_and_the_nearest_hit_is_the_oracles(cutoff
     (w0, a0), (w1, a1) = weights(want, prims), weights(got, prims)
     np.testing.assert_array_equal(a1, a0)
     # The visible fragment is the nearest; every other weight is exactly 0 in both walks.
-    np.testing.assert_array_equal(got["frag_prim"][:, 0], want["frag_prim"][:, 0])
-    np.testing.assert_array_equal(got["frag_t"][:, 0], want["frag_t"][:, 0])
+    np.testing.assert_array_equal(got.frag_prim[:, 0], want.frag_prim[:, 0])
+    np.testing.assert_array_equal(got.frag_t[:, 0], want.frag_t[:, 0])
     np.testing.assert_array_equal(w1[:, 0], w0[:, 0])
     assert not w1[:, 1:].any() and not w0[:, 1:].any()
     # The nearest hit against the float64 brute force over every segment.
@@ -104,16 +104,16 @@ def test_all_opaque_image_is_unchanged_and_the_nearest_hit_is_the_oracles(cutoff
     for i in range(R):
         t, idx = all_hits_np(o[i], d[i], p0, p1, r)
         if t.size == 0:
-            assert got["frag_prim"][i, 0] == -1
+            assert got.frag_prim[i, 0] == -1
             continue
-        assert got["frag_prim"][i, 0] == idx[np.argmin(t)]
-        np.testing.assert_allclose(got["frag_t"][i, 0], t.min(), rtol=1e-5)
+        assert got.frag_prim[i, 0] == idx[np.argmin(t)]
+        np.testing.assert_allclose(got.frag_t[i, 0], t.min(), rtol=1e-5)
     # The cut does its job: far fewer boxes tested, and with the exact rule nothing behind the
     # opaque hit is reported as lost to the k-th distance.
-    hits = want["frag_prim"][:, 0] >= 0
+    hits = want.frag_prim[:, 0] >= 0
     assert hits.mean() > 0.8
-    assert got["tests"][:, 0].sum() < 0.75 * want["tests"][:, 0].sum()
-    assert (got["culled_full"] <= want["culled_full"]).all()
+    assert got.tests[:, 0].sum() < 0.75 * want.tests[:, 0].sum()
+    assert (got.culled_full <= want.culled_full).all()
 
 
 @pytest.mark.parametrize("cutoff", ["paper", "exact"])
@@ -122,26 +122,24 @@ def test_mixed_opacity_keeps_every_fragment_in_front_of_the_first_opaque_one(cut
     tau = np.asarray(prims_of("per-segment").transparency)
     checked = 0
     for i in range(R):
-        opaque = (want["frag_prim"][i] >= 0) & (tau[np.maximum(want["frag_prim"][i], 0)] == 0)
+        opaque = (want.frag_prim[i] >= 0) & (tau[np.maximum(want.frag_prim[i], 0)] == 0)
         if not opaque.any():
             continue
         j = int(np.argmax(opaque))  # the first opaque fragment: it and all in front are kept
-        np.testing.assert_array_equal(got["frag_prim"][i, :j + 1], want["frag_prim"][i, :j + 1])
-        np.testing.assert_array_equal(got["frag_t"][i, :j + 1], want["frag_t"][i, :j + 1])
+        np.testing.assert_array_equal(got.frag_prim[i, :j + 1], want.frag_prim[i, :j + 1])
+        np.testing.assert_array_equal(got.frag_t[i, :j + 1], want.frag_t[i, :j + 1])
         checked += 1
     assert checked > R // 2
-    blocked = want["at"].trans[:, -1] == 0
+    blocked = want.at.trans[:, -1] == 0
     assert blocked.mean() > 0.5
-    np.testing.assert_array_equal(got["at"].trans[:, -1][blocked], 0.0)
-    assert got["tests"][:, 0].sum() < want["tests"][:, 0].sum()
+    np.testing.assert_array_equal(got.at.trans[:, -1][blocked], 0.0)
+    assert got.tests[:, 0].sum() < want.tests[:, 0].sum()
 
 
 def test_hair_with_no_opaque_segment_walks_as_without_the_cut():
     assert prims_of("looked-up").opacity == "per-segment"  # looked up, never found
     a, b = walk("looked-up", "exact", True, buf=0), walk("looked-up", "exact", False, buf=0)
-    assert sorted(a) == sorted(b)
-    for key in a:
-        jax.tree_util.tree_map(np.testing.assert_array_equal, a[key], b[key])
+    jax.tree_util.tree_map(np.testing.assert_array_equal, a, b)
 
 
 def test_opacity_kinds_come_from_the_data():

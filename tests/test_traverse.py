@@ -81,11 +81,11 @@ def test_exact_cutoff_keeps_the_k_closest(variant):
         t, idx = oracle_hits(i)
         n = min(K, len(t))
         rays_with_hits += n > 0
-        got = res["frag_prim"][i]
+        got = res.frag_prim[i]
         assert (got[n:] == -1).all()
         np.testing.assert_array_equal(got[:n], idx[:n])
-        np.testing.assert_allclose(res["frag_t"][i][:n], t[:n], rtol=1e-5, atol=1e-6)
-        assert (res["frag_t"][i][n:] == np.float32(FAR)).all()
+        np.testing.assert_allclose(res.frag_t[i][:n], t[:n], rtol=1e-5, atol=1e-6)
+        assert (res.frag_t[i][n:] == np.float32(FAR)).all()
     assert rays_with_hits > R // 2  # the scene is dense enough for the test to mean something
 
 
@@ -94,14 +94,14 @@ def test_paper_cutoff_finds_the_nearest_and_only_real_hits(variant):
     res = closest(variant, "paper")
     for i in range(R):
         t, idx = oracle_hits(i)
-        got = res["frag_prim"][i]
+        got = res.frag_prim[i]
         found = got[got >= 0]
         if len(t) == 0:
             assert len(found) == 0
             continue
         assert found[0] == idx[0]
         assert set(found.tolist()) <= set(idx.tolist())
-        ft = res["frag_t"][i][: len(found)]
+        ft = res.frag_t[i][: len(found)]
         assert (np.diff(ft) >= 0).all()
         # Everything within factor x nearest hit is found (the rule's guarantee).
         assert set(idx[t <= t[0] * 1.13][:K].tolist()) <= set(found.tolist())
@@ -111,11 +111,11 @@ def test_pool_matches_plain_loop_and_variants_agree():
     pool = closest("aabb", "exact")
     plain = closest("aabb", "exact", plain=True, idle=True)  # all items run: idle rows none
     for key in ("frag_t", "frag_prim", "tests", "overflow"):
-        np.testing.assert_array_equal(pool[key], plain[key])
+        np.testing.assert_array_equal(getattr(pool, key), getattr(plain, key))
     hyb = closest("hybrid", "exact")
-    np.testing.assert_array_equal(pool["frag_prim"], hyb["frag_prim"])
+    np.testing.assert_array_equal(pool.frag_prim, hyb.frag_prim)
     # OBB leaves cull primitive tests that loose AABBs let through.
-    assert hyb["tests"][:, 1].sum() < pool["tests"][:, 1].sum()
+    assert hyb.tests[:, 1].sum() < pool.tests[:, 1].sum()
 
 
 def test_at_total_is_the_product_of_all_hits_when_all_are_found():
@@ -125,7 +125,7 @@ def test_at_total_is_the_product_of_all_hits_when_all_are_found():
     for i in range(R):
         t, idx = oracle_hits(i)
         if 0 < len(t) <= K:
-            at_state = atmod.ATState(*(a[i] for a in res["at"]))
+            at_state = atmod.ATState(*(a[i] for a in res.at))
             total = float(atmod.at_total(at_state))
             assert total == pytest.approx(float(np.prod(tau[idx].astype(np.float64))), rel=1e-5)
             checked += 1
@@ -196,18 +196,18 @@ def test_closest_visits_per_step_change_no_bit(variant, cutoff):
     for v in (3, 4):
         for a, b in zip(jax.tree_util.tree_leaves(res[v]), jax.tree_util.tree_leaves(res[1])):
             np.testing.assert_array_equal(a, b)
-    tests = res[1]["tests"]
+    tests = res[1].tests
     assert (tests[:, 0] > 3 * tests[:, 1]).any() and tests[:, 1].sum() > 0  # many visits per leaf
     if cutoff == "exact":
-        assert res[1]["culled_full"].sum() > 0  # the counter the visit loop carries is exercised
+        assert res[1].culled_full.sum() > 0  # the counter the visit loop carries is exercised
 
 
 def test_pool_with_fewer_items_than_capacity_leaves_zeros():
     res = closest("aabb", "exact", num=50)
     full = closest("aabb", "exact")
-    np.testing.assert_array_equal(res["frag_prim"][:50], full["frag_prim"][:50])
-    assert (res["frag_prim"][:50] >= 0).any()
-    assert (res["tests"][50:] == 0).all() and (res["frag_prim"][50:] == 0).all()
+    np.testing.assert_array_equal(res.frag_prim[:50], full.frag_prim[:50])
+    assert (res.frag_prim[:50] >= 0).any()
+    assert (res.tests[50:] == 0).all() and (res.frag_prim[50:] == 0).all()
 
 
 @pytest.mark.parametrize("plain", [False, True])
@@ -218,10 +218,10 @@ def test_items_not_run_hold_an_idle_lanes_result_with_idle(plain):
     assert HIT_BUFFER > 0
     res = closest("aabb", "exact", num=50, plain=plain, idle=True)
     full = closest("aabb", "exact")
-    np.testing.assert_array_equal(res["frag_prim"][:50], full["frag_prim"][:50])
-    assert (res["frag_prim"][:50] >= 0).any()
-    assert (res["frag_prim"][50:] == -1).all() and (res["tests"][50:] == 0).all()
-    assert (res["frag_t"][50:] == FAR).all() and (res["overflow"][50:] == 0).all()
+    np.testing.assert_array_equal(res.frag_prim[:50], full.frag_prim[:50])
+    assert (res.frag_prim[:50] >= 0).any()
+    assert (res.frag_prim[50:] == -1).all() and (res.tests[50:] == 0).all()
+    assert (res.frag_t[50:] == FAR).all() and (res.overflow[50:] == 0).all()
 
 
 def test_walk_engine_with_a_collecting_sink_finds_every_hit_whatever_the_visits_per_step():
@@ -238,7 +238,7 @@ def test_walk_engine_with_a_collecting_sink_finds_every_hit_whatever_the_visits_
 
     sink = Sink(init=lambda: {"seen": jnp.zeros((E,), bool)},
                 start=lambda s: (s, lambda probe, i: (probe.box(i, FAR)[0], None)),
-                put=put, emit=lambda s: s)
+                put=put, emit=lambda s, tests, culled: {**s, "tests": tests, "culled": culled})
 
     def collecting(tree, prims, o, d, *, visits):
         return walk_kernel(tree, ray_query(tree, prims, o, d), sink, visits)
@@ -247,7 +247,7 @@ def test_walk_engine_with_a_collecting_sink_finds_every_hit_whatever_the_visits_
                  for v in (1, 5))
     np.testing.assert_array_equal(one["tests"], many["tests"])
     np.testing.assert_array_equal(one["seen"], many["seen"])
-    assert "culled_full" not in one
+    assert one["culled"] is None  # a sink that neither culls nor tallies counts nothing
     for i in range(R):
         _, idx = oracle_hits(i)
         assert set(np.flatnonzero(one["seen"][i]).tolist()) == set(idx.tolist())

@@ -91,7 +91,7 @@ def overflow_rows():
         many = sum(len(t.exact) > geo.K for t in kernels.truth_primary(name))
         for kernel in ("ray", "cone"):
             m = measure.overflow_run(name, kernel)
-            total = [float(x) for x in m["res"]["at"][1][:, -1]]
+            total = [float(x) for x in m["res"].at.trans[:, -1]]
             want = [float(np.prod(kernels.geo_of(name).tau[list(t.exact)].astype("float64")))
                     for t in kernels.truth_primary(name)]
             culled = m["culled"] > 0  # nodes culled beyond a full list: their hits miss AT

@@ -54,29 +54,29 @@ def cone_trace_pass(tree, prims, cam, px, py, sub, rate, seed, *, k, at_nodes, c
                          coverage_rule=coverage_rule, q=q, nodes_per_step=nodes_per_step,
                          hit_buffer=hit_buffer, points=points)
     res = run_leading(kernel, px >= 0, plain=plain, lanes=lanes, refill_every=refill_every)
-    ok = res["frag_prim"] >= 0
-    prim = jnp.maximum(res["frag_prim"], 0)
-    points, point_ok = fragment_points(prims, origins, axes, tan_half, res["frag_t"],
-                                       res["frag_prim"], coverage=coverage,
+    ok = res.frag_prim >= 0
+    prim = jnp.maximum(res.frag_prim, 0)
+    points, point_ok = fragment_points(prims, origins, axes, tan_half, res.frag_t,
+                                       res.frag_prim, coverage=coverage,
                                        coverage_rule=coverage_rule, q=q, points=points)
     tau = jax.vmap(jax.vmap(prims.tau))(prim)
-    f = jnp.where(ok, res["frag_f"], 0.0)
+    f = jnp.where(ok, res.frag_f, 0.0)
     if composite not in ("at", "mask"):
         raise ValueError(f"composite must be 'at' or 'mask', not {composite!r}")
     vis = None
     if composite == "mask":
-        vis = mask_visibility(prims, origins, axes, tan_half, res["frag_prim"])
+        vis = mask_visibility(prims, origins, axes, tan_half, res.frag_prim)
     return Fragments(
         dirs=axes,
-        frag_t=res["frag_t"],
-        frag_prim=res["frag_prim"],
+        frag_t=res.frag_t,
+        frag_prim=res.frag_prim,
         frag_weight=f * (1.0 - tau),
-        at=res["at"],
+        at=res.at,
         points=points,
         point_ok=point_ok,
-        tests=res["tests"],
-        overflow=res["overflow"],
-        culled_full=res["culled_full"],
+        tests=res.tests,
+        overflow=res.overflow,
+        culled_full=res.culled_full,
         frag_coverage=f,
         frag_vis=vis,
     )

@@ -38,22 +38,22 @@ def ray_trace_pass(tree, prims, cam, px, py, sub, rate, seed, *, k, at_nodes, cu
                             factor=factor, hit_buffer=hit_buffer, opaque_cut=opaque_cut,
                             visits_per_step=visits_per_step)
     res = run_leading(kernel, px >= 0, plain=plain, lanes=lanes, refill_every=refill_every)
-    ok = res["frag_prim"] >= 0
-    prim = jnp.maximum(res["frag_prim"], 0)
-    t = jnp.where(ok, res["frag_t"], 0.0)
+    ok = res.frag_prim >= 0
+    prim = jnp.maximum(res.frag_prim, 0)
+    t = jnp.where(ok, res.frag_t, 0.0)
     # Empty slots get the camera position, not FAR * d: no huge numbers reach the shading maths.
     points = origins[:, None, :] + t[:, :, None] * dirs[:, None, :]
     tau = jax.vmap(jax.vmap(prims.tau))(prim)
     weight = jnp.where(ok, 1.0 - tau, 0.0)
     return Fragments(
         dirs=dirs,
-        frag_t=res["frag_t"],
-        frag_prim=res["frag_prim"],
+        frag_t=res.frag_t,
+        frag_prim=res.frag_prim,
         frag_weight=weight,
-        at=res["at"],
+        at=res.at,
         points=points[:, :, None, :],
         point_ok=ok[:, :, None],
-        tests=res["tests"],
-        overflow=res["overflow"],
-        culled_full=res["culled_full"],
+        tests=res.tests,
+        overflow=res.overflow,
+        culled_full=res.culled_full,
     )

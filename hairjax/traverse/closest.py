@@ -24,13 +24,10 @@ from hairjax.traverse import sinks
 from hairjax.traverse.prims import node_box_hit, prim_hit
 from hairjax.traverse.walk import FAR, Probe, Query, walk_kernel
 
-__all__ = ["FAR", "HIT_BUFFER", "RESULTS", "VISITS_PER_STEP", "closest_kernel", "ray_query"]
+__all__ = ["FAR", "HIT_BUFFER", "VISITS_PER_STEP", "closest_kernel", "ray_query"]
 
 HIT_BUFFER = 16  # hits buffered per lane before AT (sinks.k_closest); any value, same result
 VISITS_PER_STEP = 4  # node visits per step (walk.walk_to_leaf); any value >= 1, same result
-
-# The lane fields a walk's result holds (``emit``), before the hit buffer's are added.
-RESULTS = ("frag_t", "frag_prim", "at", "tests", "overflow", "culled_full")
 
 
 def ray_query(tree, prims, origins, dirs):
@@ -57,9 +54,9 @@ def closest_kernel(tree, prims, origins, dirs, *, k=8, at_nodes=8, cutoff="paper
                    hit_buffer=HIT_BUFFER, opaque_cut=True, visits_per_step=VISITS_PER_STEP):
     """Kernel (``pool.Kernel``) for the rays ``origins, dirs`` [R, 3].
 
-    emit: ``frag_t`` [k] ascending hit distances (FAR = empty), ``frag_prim`` [k] (-1 = empty),
-    ``at``, ``tests`` [2] (node box tests, cylinder tests), ``overflow``, ``culled_full``
-    (``sinks.k_closest``).
+    emit: ``sinks.Closest``: ``frag_t`` [k] ascending hit distances (FAR = empty), ``frag_prim``
+    [k] (-1 = empty), ``frag_f`` None, ``at``, ``overflow``, ``tests`` [2] (node box tests,
+    cylinder tests), ``culled_full``.
     ``hit_buffer`` (static): hits buffered per lane before AT sees them; 0 inserts every hit in
     its step (the reference). Any value gives the same result.
     ``opaque_cut`` (static): cull behind the nearest opaque hit found (module docstring); False

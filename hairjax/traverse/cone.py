@@ -18,8 +18,8 @@ coverage estimate of the segment inside the cone (``hairjax.geometry.coverage``)
   ``cone_coverage_analytic`` (strand-end flags from ``strand_ends``). A hit is a fragment
   (depth, prim, coverage f); every fragment feeds AT with tau = (1 - f) + f * transparency, and
   the k nearest by depth are kept.
-* sink: ``sinks.k_closest`` with the coverage as payload (``frag_f``), the paper or exact
-  cut-off, and the hit buffer, as for rays.
+* sink: ``sinks.k_closest`` with the coverage carried per fragment (``Closest.frag_f``), the
+  paper or exact cut-off, and the hit buffer, as for rays.
 
 The lane keeps no shading points: the pass recomputes them for the k kept fragments after the
 walk (``fragment_points``), k coverage evaluations per cone instead of carrying and shifting a
@@ -47,8 +47,6 @@ END0, END1 = 1, 2  # bits of the strand-end flags: p0 / p1 is a strand end
 # Node tests per step (module docstring); any value >= 1 gives the same result.
 NODES_PER_STEP = 8
 
-
-RESULTS = ("frag_t", "frag_prim", "frag_f", "at", "tests", "overflow", "culled_full")  # emit's
 
 
 def strand_ends(prims):
@@ -153,17 +151,17 @@ def cone_kernel(tree, prims, origins, axes, tan_half, *, k=8, at_nodes=8, cutoff
 
     ``nodes_per_step`` (static): node tests per step before the step's one coverage evaluation;
     any value gives the same result, as does ``hit_buffer`` (fragments buffered per lane before
-    AT, ``sinks.k_closest``; 0 = none). emit: ``frag_t`` [k] (FAR = empty), ``frag_prim`` [k]
-    (-1), ``frag_f`` [k] (0), ``at``, ``tests`` [2] (node box tests, primitive coverage tests),
-    ``overflow`` (fragments that did not fit the list: each insert into a full list drops one),
-    ``culled_full`` (exact cut-off: nodes entered beyond the k-th depth of a full list, culled
-    unseen).
+    AT, ``sinks.k_closest``; 0 = none). emit: ``sinks.Closest``: ``frag_t`` [k] (FAR = empty),
+    ``frag_prim`` [k] (-1), ``frag_f`` [k] (0), ``at``, ``overflow`` (fragments that did not fit
+    the list: each insert into a full list drops one), ``tests`` [2] (node box tests, primitive
+    coverage tests), ``culled_full`` (exact cut-off: nodes entered beyond the k-th depth of a
+    full list, culled unseen).
     """
     _check(cutoff, coverage, q, points)
     if nodes_per_step < 1:
         raise ValueError(f"nodes_per_step must be >= 1, got {nodes_per_step}")
     sink = sinks.k_closest(k=k, at_nodes=at_nodes, cutoff=cutoff, factor=factor,
-                           hit_buffer=hit_buffer, payload=(("f", jnp.float32),),
+                           hit_buffer=hit_buffer, coverage=True,
                            tau=lambda p, f: (1.0 - f) + f * prims.tau(p))
     query = cone_query(tree, prims, origins, axes, tan_half, coverage=coverage,
                        coverage_rule=coverage_rule, q=q, points=points)

@@ -1,6 +1,6 @@
 """The per-lane hit buffer of the k-closest sink (``sinks.k_closest``), and its drains.
 
-A step appends the hit it found to B slots of the lane (one masked write per payload,
+A step appends the hit it found to B slots of the lane (one masked write per field,
 ``put``) instead of inserting it into AT and the k-list, whose K+1-wide updates would otherwise
 run on every step of every lane. The buffer is drained in found order: pool-wide when any lane's
 is full (``HitBuffer.due`` / ``flush``, the pool's ``flush_due`` / ``flush``), and for every
@@ -30,30 +30,38 @@ from hairjax.fragments import sparse
 
 
 def put(bufs, n, hit, values):
-    """``bufs`` (a tuple of [B] arrays) with ``values`` written at slot ``n`` where ``hit``,
-    and the new count."""
-    slot = hit & (jnp.arange(bufs[0].shape[0]) == n)
-    return tuple(jnp.where(slot, v, b) for b, v in zip(bufs, values)), n + hit.astype(jnp.int32)
+    """``bufs`` (a pytree of [B] arrays) with ``values`` (the same pytree of scalars) written at
+    slot ``n`` where ``hit``, and the new count."""
+    slot = hit & (jnp.arange(_slots(bufs)) == n)
+    return (jax.tree_util.tree_map(lambda b, v: jnp.where(slot, v, b), bufs, values),
+            n + hit.astype(jnp.int32))
+
+
+def _slots(bufs):
+    return jax.tree_util.tree_leaves(bufs)[0].shape[-1]
 
 
 def drain(state, bufs, n, insert):
-    """``insert(state, ok, *entry) -> state`` over the buffered entries in found order."""
+    """``insert(state, ok, entry) -> state`` over the buffered entries in found order (``entry``:
+    slot j of the pytree ``bufs``)."""
 
     def one(j, s):
-        return insert(s, j < n, *(b[j] for b in bufs))
+        return insert(s, j < n, jax.tree_util.tree_map(lambda b: b[j], bufs))
 
-    return lax.fori_loop(0, bufs[0].shape[0], one, state)
+    return lax.fori_loop(0, _slots(bufs), one, state)
 
 
 def drain_all(state, bufs, n, insert):
-    """``drain`` for a batch of items: ``state`` a dict of [C, ...] arrays, ``bufs`` [C, B]
+    """``drain`` for a batch of items: ``state`` a pytree of [C, ...] arrays, ``bufs`` of [C, B]
     arrays, ``n`` [C]. Only the items holding a buffered hit are drained, gathered
     (``sparse.map_where``): a tile's padding and the rays with nothing left buffered then cost
     one pass over the counts, not B."""
 
-    def rows_with_hits(rows):
-        return _drain_rows(jax.tree_util.tree_map(lambda a: a[rows], state),
-                           tuple(b[rows] for b in bufs), n[rows], insert)
+    def rows(tree, r):
+        return jax.tree_util.tree_map(lambda a: a[r], tree)
+
+    def rows_with_hits(r):
+        return _drain_rows(rows(state, r), rows(bufs, r), n[r], insert)
 
     return sparse.map_where(n > 0, rows_with_hits, state)
 
@@ -62,52 +70,34 @@ def _drain_rows(state, bufs, n, insert):
     """``drain_all`` of gathered items: slot j goes into the items holding a j-th entry
     (``sparse.map_where``) when at most 1/8 of them do (a branch for them all), else into all
     under the mask, as ``drain`` does."""
-    num, slots = bufs[0].shape
+    num = jax.tree_util.tree_leaves(bufs)[0].shape[0]
     width = max(1, num // 8)
     vinsert = jax.vmap(insert)
 
     def one(j, st):
         ok = j < n
-        entry = tuple(lax.dynamic_index_in_dim(b, j, axis=1, keepdims=False) for b in bufs)
+        entry = jax.tree_util.tree_map(
+            lambda b: lax.dynamic_index_in_dim(b, j, axis=1, keepdims=False), bufs)
 
         def few(st):
-            def take(rows):
-                return vinsert(jax.tree_util.tree_map(lambda a: a[rows], st), ok[rows],
-                               *(e[rows] for e in entry))
+            def take(r):
+                return vinsert(*jax.tree_util.tree_map(lambda a: a[r], (st, ok, entry)))
 
             return sparse.map_where(ok, take, st)
 
         return lax.cond(jnp.sum(ok.astype(jnp.int32)) <= width, few,
-                        lambda st: vinsert(st, ok, *entry), st)
+                        lambda st: vinsert(st, ok, entry), st)
 
-    return lax.fori_loop(0, slots, one, state)
+    return lax.fori_loop(0, _slots(bufs), one, state)
 
 
 class HitBuffer(NamedTuple):
-    """A sink's hit buffer: its state dict holds ``state_fields`` (what a drain updates: the
-    k-list, overflow, AT), ``buf_fields`` ([B] arrays, in the order ``put`` writes them) and
-    ``buf_n``. ``insert(state dict, ok, *entry) -> state dict`` takes in one buffered hit."""
+    """A sink's hit buffer, as the walk and the pool drive it (``walk.walk_kernel``); the sink
+    (``sinks.k_closest``) writes its state's buffer in ``start`` (``put``)."""
 
-    state_fields: tuple
-    buf_fields: tuple
-    insert: Callable
-
-    def held(self, hits):
-        """The buffer, emitted with the item's result for ``finish`` to drain."""
-        return {f: hits[f] for f in (*self.buf_fields, "buf_n")}
-
-    def due(self, hits):
-        """Full: the pool flushes it before the next step, which may add one hit."""
-        return hits["buf_n"] >= hits[self.buf_fields[0]].shape[0]
-
-    def flush(self, hits):
-        drained = drain({f: hits[f] for f in self.state_fields},
-                        tuple(hits[f] for f in self.buf_fields), hits["buf_n"], self.insert)
-        return {**hits, **drained, "buf_n": jnp.int32(0)}
-
-    def finish(self, res):
-        """All items' results at once ([C, ...]): the buffers drained, and dropped."""
-        kept = (*self.buf_fields, "buf_n")
-        drained = drain_all({f: res[f] for f in self.state_fields},
-                            tuple(res[f] for f in self.buf_fields), res["buf_n"], self.insert)
-        return {**{f: v for f, v in res.items() if f not in kept}, **drained}
+    held: Callable  # sink state -> the buffer, emitted with the item's result for ``finish``
+    due: Callable  # sink state -> bool: full; the pool flushes it before the next step, which
+    #                may add one hit
+    flush: Callable  # sink state -> sink state with the buffer drained into it (``drain``)
+    finish: Callable  # (results [C, ...], held [C, ...]) -> results with every buffer drained
+    #                   (``drain_all``)

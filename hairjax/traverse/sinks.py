@@ -1,7 +1,7 @@
 """What a walk's hits become (``walk.Sink``): the k-closest list with AT, or a transmittance.
 
-``k_closest`` keeps the k nearest hits of a ray or a cone (depth, segment, and any payload such
-as a cone fragment's coverage) and feeds every hit to adaptive transparency
+``k_closest`` keeps the k nearest hits of a ray or a cone (depth, segment, and a cone
+fragment's coverage) and feeds every hit to adaptive transparency
 (``hairjax.fragments.at``). It culls a node whose entry lies beyond the lane's cut-off:
 
 * ``cutoff = "paper"``: after each hit, tcut = min(tcut, factor * t) (the paper's rule, factor
@@ -17,8 +17,12 @@ as a cone fragment's coverage) and feeds every hit to adaptive transparency
 
 ``overflow`` counts hits that found the list full (they reach AT; one fragment falls off).
 
+The sink's state is typed: ``Hits`` (depth, segment, a cone fragment's coverage) for the kept
+list, the hit buffer and the pending hit, ``Kept`` for what a hit-buffer drain updates, and
+``KState`` around them; a walk emits ``Closest``.
+
 Hit buffer (``hit_buffer = B > 0``): a step appends its hit to B slots of the lane (one masked
-write per payload) instead of running the K+1-wide AT insert and argmin, which under vmap every
+write per field) instead of running the K+1-wide AT insert and argmin, which under vmap every
 lane would pay on every step though only a few % of steps find a hit. The paper rule's cut-off
 is one scalar min, so the list waits in the buffer too; the exact rule's needs the k-th depth,
 so its list insert stays in the step. The pool drains the buffers (``hitbuffer``) in found
@@ -32,6 +36,8 @@ blocked (the value returned is that last, small product).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 
@@ -41,79 +47,114 @@ from hairjax.traverse import hitbuffer
 from hairjax.traverse.walk import FAR, Sink
 
 
-def k_closest(*, k, at_nodes, cutoff, factor, hit_buffer, tau, opaque=None, payload=()):
-    """``Sink`` keeping the k closest hits and AT.
+class Hits(NamedTuple):
+    """Hits of one lane, field by field: [k] the kept list, [B] the hit buffer, [] one hit."""
 
-    ``tau(prim, *payload) -> transmittance`` of one hit; ``payload``: ``(name, dtype)`` of each
-    per-hit value beyond depth and segment (the query's leaf test returns them in this order;
-    emitted as ``frag_<name>``, 0 where empty). emit: ``frag_t`` [k] ascending (FAR = empty),
-    ``frag_prim`` [k] (-1 = empty), ``frag_<name>`` [k], ``at``, ``overflow``.
+    t: jax.Array  # float32 depth (FAR: empty)
+    prim: jax.Array  # int32 segment (-1: an empty list slot; 0 in an empty buffer slot)
+    f: jax.Array | None = None  # float32 coverage of a cone fragment (0: empty); None for rays
+
+
+class Kept(NamedTuple):
+    """What a lane keeps of its hits, and what a hit-buffer drain updates."""
+
+    frags: Hits  # [k] the k closest hits, ascending by depth
+    at: atmod.ATState  # adaptive transparency of every hit
+    overflow: jax.Array  # int32 hits that found the list full
+
+
+class KState(NamedTuple):
+    """The k-closest sink's state of one lane."""
+
+    kept: Kept
+    tcut: jax.Array  # float32 cut-off carried: the paper rule's, or the exact rule's opaque cut
+    pend_hit: jax.Array  # bool: the last step found a hit not taken in yet
+    pend: Hits  # [] that hit
+    buf: Hits | None  # [B] buffered hits in found order (None: no buffer)
+    buf_n: jax.Array | None  # int32 hits buffered (None: no buffer)
+
+
+class Closest(NamedTuple):
+    """What a closest-k walk emits for one ray or cone (each field [S, ...] over the pool's
+    items)."""
+
+    frag_t: jax.Array  # [k] float32 hit depths, ascending (FAR: empty)
+    frag_prim: jax.Array  # [k] int32 segments (-1: empty)
+    frag_f: jax.Array | None  # [k] float32 cone coverage (0: empty); None for rays
+    at: atmod.ATState  # adaptive transparency of every hit ([at_nodes] nodes)
+    overflow: jax.Array  # int32 hits that found the list full
+    tests: jax.Array  # [2] int32 node tests, primitive tests
+    culled_full: jax.Array  # int32 nodes culled beyond the k-th depth of a full list (exact)
+
+
+def _kept(res: Closest) -> Kept:
+    return Kept(Hits(res.frag_t, res.frag_prim, res.frag_f), res.at, res.overflow)
+
+
+def k_closest(*, k, at_nodes, cutoff, factor, hit_buffer, tau, opaque=None, coverage=False):
+    """``Sink`` keeping the k closest hits and AT; emit: ``Closest``.
+
+    ``tau(prim) -> transmittance`` of one hit; with ``coverage`` (a cone's fragments: the
+    query's leaf test returns the coverage f as its one payload value) ``tau(prim, f)``.
     """
     if cutoff not in ("paper", "exact"):
         raise ValueError(f"cutoff must be 'paper' or 'exact', not {cutoff!r}")
     if hit_buffer < 0:
         raise ValueError(f"hit_buffer must be >= 0, got {hit_buffer}")
     nbuf = int(hit_buffer)
-    names = ("t", "prim", *(n for n, _ in payload))
-    dtypes = (jnp.float32, jnp.int32, *(dt for _, dt in payload))
-    frag = tuple(f"frag_{n}" for n in names)
-    pend = tuple(f"pend_{n}" for n in names)
-    bufs = tuple(f"buf_{n}" for n in names)
     # The exact rule's cut-off is the k-th distance: its list stays current in the step.
     list_in_step = nbuf == 0 or cutoff == "exact"
 
-    def empty(dtypes, first, prim, shape):
-        fills = (first, prim) + (0,) * (len(dtypes) - 2)
-        return tuple(jnp.full(shape, v, dt) for v, dt in zip(fills, dtypes))
+    def empty(shape, prim):
+        return Hits(jnp.full(shape, FAR, jnp.float32), jnp.full(shape, prim, jnp.int32),
+                    jnp.zeros(shape, jnp.float32) if coverage else None)
 
-    def list_insert(s, hit, entry):
+    def list_insert(kept, hit, entry):
         # A hit into a full list drops one fragment: itself (if farthest) or the k-th one.
-        full = s["frag_prim"][k - 1] >= 0
-        lists = insert_sorted(tuple(s[f] for f in frag), entry, hit)
-        return {**dict(zip(frag, lists)), "overflow": s["overflow"] + (hit & full).astype(jnp.int32)}
+        full = kept.frags.prim[k - 1] >= 0
+        lists, tree = jax.tree_util.tree_flatten(kept.frags)
+        lists = insert_sorted(tuple(lists), tuple(jax.tree_util.tree_leaves(entry)), hit)
+        return kept._replace(frags=jax.tree_util.tree_unflatten(tree, lists),
+                             overflow=kept.overflow + (hit & full).astype(jnp.int32))
 
     def at_insert(at_state, hit, entry):
-        at_new = atmod.at_insert(at_state, entry[0], tau(*entry[1:]))
+        trans = tau(entry.prim) if entry.f is None else tau(entry.prim, entry.f)
+        at_new = atmod.at_insert(at_state, entry.t, trans)
         return jax.tree_util.tree_map(lambda a, b: jnp.where(hit, a, b), at_new, at_state)
 
-    def insert_buffered(s, hit, *entry):
+    def insert_buffered(kept, hit, entry):
         """One buffered hit into AT (and the list, if it is not kept current in the step)."""
-        out = {f: s[f] for f in (*frag, "overflow")}
         if not list_in_step:
-            out = list_insert(s, hit, entry)
-        return {**out, "at": at_insert(s["at"], hit, entry)}
+            kept = list_insert(kept, hit, entry)
+        return kept._replace(at=at_insert(kept.at, hit, entry))
 
     def init():
-        s = {**dict(zip(frag, empty(dtypes, FAR, -1, (k,)))),
-             "at": atmod.at_init(at_nodes), "overflow": jnp.int32(0), "tcut": jnp.float32(FAR),
-             "pend_hit": jnp.bool_(False), **dict(zip(pend, empty(dtypes, FAR, 0, ())))}
-        if nbuf:
-            s.update(zip(bufs, empty(dtypes, FAR, 0, (nbuf,))), buf_n=jnp.int32(0))
-        return s
+        return KState(kept=Kept(empty((k,), -1), atmod.at_init(at_nodes), jnp.int32(0)),
+                      tcut=jnp.float32(FAR), pend_hit=jnp.bool_(False), pend=empty((), 0),
+                      buf=empty((nbuf,), 0) if nbuf else None,
+                      buf_n=jnp.int32(0) if nbuf else None)
 
     def start(s):
-        hit = s["pend_hit"]
-        entry = tuple(s[f] for f in pend)
-        t, p = entry[0], entry[1]
-        s = dict(s)
+        hit, entry = s.pend_hit, s.pend
+        t, p = entry.t, entry.prim
+        kept, buf, buf_n = s.kept, s.buf, s.buf_n
         if list_in_step:
-            s.update(list_insert(s, hit, entry))
+            kept = list_insert(kept, hit, entry)
         if nbuf == 0:
-            s["at"] = at_insert(s["at"], hit, entry)
+            kept = kept._replace(at=at_insert(kept.at, hit, entry))
         else:  # the pool flushes a full buffer before the next step (HitBuffer.due)
-            held, s["buf_n"] = hitbuffer.put(tuple(s[f] for f in bufs), s["buf_n"], hit, entry)
-            s.update(zip(bufs, held))
+            buf, buf_n = hitbuffer.put(buf, buf_n, hit, entry)
         # ``tcut`` (carried): the paper rule's distance, or for the exact rule the opaque cut
         # alone; the exact rule's k-th distance ``kcut`` is read from the list each step.
-        tcut = s["tcut"]
+        tcut = s.tcut
         if cutoff == "paper":
             tcut = jnp.where(hit, jnp.minimum(tcut, factor * t), tcut)
         if opaque is not None:
             tcut = jnp.where(hit & opaque(p), jnp.minimum(tcut, t), tcut)
-        s["tcut"] = tcut
+        s = s._replace(kept=kept, tcut=tcut, buf=buf, buf_n=buf_n)
         if cutoff == "exact":
-            full = s["frag_prim"][k - 1] >= 0
-            kcut = jnp.where(full, s["frag_t"][k - 1], FAR)
+            full = kept.frags.prim[k - 1] >= 0
+            kcut = jnp.where(full, kept.frags.t[k - 1], FAR)
 
         def rule(probe, i):
             if cutoff == "paper":
@@ -125,23 +166,33 @@ def k_closest(*, k, at_nodes, cutoff, factor, hit_buffer, tau, opaque=None, payl
 
         return s, rule
 
-    def put(s, hit, t, p, extra):
-        return {**s, "pend_hit": hit, **dict(zip(pend, (t, p, *extra)))}, None
+    def put(s, hit, t, p, payload):
+        return s._replace(pend_hit=hit, pend=Hits(t, p, payload[0] if coverage else None)), None
 
-    def emit(s):
-        return {f: s[f] for f in (*frag, "at", "overflow")}
+    def emit(s, tests, culled):
+        fr = s.kept.frags
+        return Closest(fr.t, fr.prim, fr.f, s.kept.at, s.kept.overflow, tests, culled)
+
+    def flush(s):
+        return s._replace(kept=hitbuffer.drain(s.kept, s.buf, s.buf_n, insert_buffered),
+                          buf_n=jnp.int32(0))
+
+    def finish(res, held):
+        kept = hitbuffer.drain_all(_kept(res), *held, insert_buffered)
+        return res._replace(frag_t=kept.frags.t, frag_prim=kept.frags.prim, frag_f=kept.frags.f,
+                            at=kept.at, overflow=kept.overflow)
 
     buffer = None
     if nbuf:
-        buffer = hitbuffer.HitBuffer(state_fields=(*frag, "overflow", "at"), buf_fields=bufs,
-                                     insert=insert_buffered)
-    return Sink(init, start, put, emit, pending=lambda s: s["pend_hit"], culls=True,
+        buffer = hitbuffer.HitBuffer(held=lambda s: (s.buf, s.buf_n),
+                                     due=lambda s: s.buf_n >= nbuf, flush=flush, finish=finish)
+    return Sink(init, start, put, emit, pending=lambda s: s.pend_hit, culls=True,
                 buffer=buffer)
 
 
 def transmittance(*, tau, threshold):
     """``Sink`` multiplying ``tau(prim)`` over the hits; stops the lane below ``threshold``.
-    emit: ``trans``."""
+    emit: ``trans``, ``tests`` [2]."""
 
     def start(s):
         return s, lambda probe, i: (probe.box(i, probe.tmax)[0], None)
@@ -150,4 +201,5 @@ def transmittance(*, tau, threshold):
         trans = jnp.where(hit, s["trans"] * tau(p), s["trans"])
         return {"trans": trans}, trans < threshold
 
-    return Sink(lambda: {"trans": jnp.float32(1.0)}, start, put, lambda s: {"trans": s["trans"]})
+    return Sink(lambda: {"trans": jnp.float32(1.0)}, start, put,
+                lambda s, tests, culled: {"trans": s["trans"], "tests": tests})

@@ -101,8 +101,9 @@ def shadow_visit_kernel(tree, prims, ray_of, depth, max_depth, *, threshold=0.05
                 "leaf_box_no_hit": s["leaf_box_no_hit"] + (in_box & ~hit).astype(jnp.int32),
                 "hits": s["hits"] + hit.astype(jnp.int32)}, stop
 
-    def emit(s):
-        return {k: s[k] for k in ("trans", "leaves", "leaf_box_no_hit", "hits")}
+    def emit(s, tests, tally):
+        return {**{k: s[k] for k in ("trans", "leaves", "leaf_box_no_hit", "hits")},
+                "tests": tests, "tally": tally}
 
     sink = Sink(init, start, put, emit, tally=lambda: jnp.zeros((4 * max_depth,), jnp.int32))
     return walk_kernel(tree, base._replace(bind=bind), sink, nodes_per_step)

@@ -63,15 +63,16 @@ class Query(NamedTuple):
 class Sink(NamedTuple):
     """What a lane's hits become (``hairjax.traverse.sinks``)."""
 
-    init: Callable  # () -> state (a dict of arrays)
+    init: Callable  # () -> state (a pytree of arrays)
     start: Callable  # state -> (state, rule): take in the pending hit; rule(probe, i) ->
     #                  (enter, culled or None): whether the walk enters node i
     put: Callable  # (state, hit, t, prim, payload) -> (state, stop or None): the step's hit
-    emit: Callable  # state -> the item's result dict
+    emit: Callable  # (state, tests [2], culled) -> the item's result; culled: the visits the
+    #                 rule counted as culled (``culls``), its tally (``tally``), or None
     pending: Callable | None = None  # state -> bool: a hit not yet taken in (the lane goes on)
-    culls: bool = False  # rule reports culled visits (counted as ``culled_full``)
+    culls: bool = False  # rule reports culled visits (an int32 count)
     tally: Callable | None = None  # () -> int32 [C] zeros: rule's second value is an int32 [C]
-    #                  increment per visit instead (summed as ``tally``; counting sinks, bench)
+    #                  increment per visit instead (summed; counting sinks, bench)
     buffer: Any = None  # hitbuffer.HitBuffer: hits the pool drains in batches, or None
 
 
@@ -81,7 +82,7 @@ class Lane(NamedTuple):
     tests: jax.Array  # [2] int32 (node visits, primitive tests)
     culled: jax.Array | None  # int32 visits the sink's rule counted as culled (culls only),
     #                           or int32 [C] its tally (``Sink.tally``)
-    hits: dict  # the sink's state
+    hits: Any  # the sink's state
 
 
 def walk_to_leaf(tree, node, visits, box_test, culled, leaf_box=True):
@@ -157,15 +158,12 @@ def walk_kernel(tree, query: Query, sink: Sink, visits: int) -> Kernel:
         return out if sink.pending is None else out & ~sink.pending(lane.hits)
 
     def emit(lane):
-        res = {**sink.emit(lane.hits), "tests": lane.tests}
-        if lane.culled is None:
-            return res
-        return {**res, "culled_full" if sink.culls else "tally": lane.culled}
+        return sink.emit(lane.hits, lane.tests, lane.culled)
 
     if buf is None:
         return Kernel(init, step, done, emit)
     return Kernel(init, step, done,
-                  lambda lane: {**emit(lane), **buf.held(lane.hits)},
+                  lambda lane: (emit(lane), buf.held(lane.hits)),
                   lambda lane: buf.due(lane.hits),
                   lambda lane: lane._replace(hits=buf.flush(lane.hits)),
-                  buf.finish)
+                  lambda out: buf.finish(*out))

@@ -44,7 +44,7 @@ def measure_closest(name, variant):
     for i, p in g.must_hit:
         must.setdefault(i, []).append(p)
     for i in range(R):
-        pr, er, rl, am = check_k_nearest(res["frag_prim"][i], res["frag_t"][i], truth[i], tol,
+        pr, er, rl, am = check_k_nearest(res.frag_prim[i], res.frag_t[i], truth[i], tol,
                                          must.get(i, ()), opaque)
         probs += [f"ray {i}: {p}" for p in pr]
         errs += er
@@ -52,22 +52,22 @@ def measure_closest(name, variant):
         amb += am
         tr = truth[i]
         trel += [abs(float(t) - tr.exact[int(p)]) / tr.exact[int(p)] for p, t in
-                 zip(res["frag_prim"][i], res["frag_t"][i]) if p >= 0 and int(p) in tr.exact
+                 zip(res.frag_prim[i], res.frag_t[i]) if p >= 0 and int(p) in tr.exact
                  and tr.exact[int(p)] > 0]
         if 0 < len(tr.exact) <= K and set(tr.possible) == set(tr.certain) == set(tr.exact):
             want = float(np.prod(g.tau[list(tr.exact)].astype(np.float64)))
-            got = float(atmod.at_total(atmod.ATState(*(a[i] for a in res["at"]))))
+            got = float(atmod.at_total(atmod.ATState(*(a[i] for a in res.at))))
             at_errs.append(abs(got - want))
             if abs(got - want) > 1e-5 * want + 1e-7:
                 probs.append(f"ray {i}: AT total {got:.7g}, product of taus {want:.7g}")
-    if not at_finite(res["at"]):
+    if not at_finite(res.at):
         probs.append("non-finite AT state")
     _, stats = bvh_of(name)
     if not np.isfinite(stats["sah"]):
         probs.append(f"SAH cost not finite: {stats['sah']}")
     return {"problems": probs, "t_abs": max(errs), "t_rel": max(trel), "t_ratio": max(rels),
-            "undecidable": amb, "at_err": max(at_errs), "overflow": res["overflow"],
-            "culled": res["culled_full"],
+            "undecidable": amb, "at_err": max(at_errs), "overflow": res.overflow,
+            "culled": res.culled_full,
             "hits": sum(len(t.exact) for t in truth), "res": res}
 
 
@@ -151,25 +151,25 @@ def measure_cone(name, variant, coverage):
                            jnp.asarray(g.d), tan, coverage))
     probs, errs, rels, amb, f_errs = [], [0.0], [0.0], 0, [0.0]
     for key in ("frag_t", "frag_f"):
-        if not np.isfinite(res[key]).all():
+        if not np.isfinite(getattr(res, key)).all():
             probs.append(f"non-finite {key}")
-    if not at_finite(res["at"]):
+    if not at_finite(res.at):
         probs.append("non-finite AT state")
-    f = res["frag_f"]
+    f = res.frag_f
     if ((f < 0) | (f > 1)).any():
         probs.append(f"coverage outside [0, 1]: {f[(f < 0) | (f > 1)]}")
-    frags = int((res["frag_prim"] >= 0).sum())
+    frags = int((res.frag_prim >= 0).sum())
     tol = tolerance(case, g.size)
     if coverage == "rays5":
         truth = truth_cone_rays5(name)
         for c in range(R):
             tr, counts = truth[c]
-            pr, er, rl, am = check_k_nearest(res["frag_prim"][c], res["frag_t"][c], tr, tol)
+            pr, er, rl, am = check_k_nearest(res.frag_prim[c], res.frag_t[c], tr, tol)
             probs += [f"cone {c}: {p}" for p in pr]
             errs += er
             rels += rl
             amb += am
-            for p, fk in zip(res["frag_prim"][c], f[c]):
+            for p, fk in zip(res.frag_prim[c], f[c]):
                 if p < 0:
                     continue
                 lo_h, hi_h = counts.get(int(p), (0, 0))
@@ -180,7 +180,7 @@ def measure_cone(name, variant, coverage):
     else:
         ends = strand_end_flags(g.strand)
         for c in range(16):  # analytic: kept fragments' coverage vs the dense float64 integral
-            for p, fk, tk in zip(res["frag_prim"][c], f[c], res["frag_t"][c]):
+            for p, fk, tk in zip(res.frag_prim[c], f[c], res.frag_t[c]):
                 if p < 0:
                     continue
                 cone = (g.o[c], g.d[c], float(np.float32(g.tan)), 0.0)
@@ -211,8 +211,8 @@ def overflow_run(name, kernel):
                            jnp.asarray(g.d), jnp.zeros((R,), jnp.float32), "rays5"))
     probs = []
     for i, tr in enumerate(truth_primary(name)):  # zero spread: the fragments are the ray hits
-        pr, _, _, _ = check_k_nearest(res["frag_prim"][i], res["frag_t"][i], tr,
+        pr, _, _, _ = check_k_nearest(res.frag_prim[i], res.frag_t[i], tr,
                                       tolerance(CASE[name], 1.0))
         probs += [f"cone {i}: {p}" for p in pr]
-    return {"problems": probs, "overflow": res["overflow"], "culled": res["culled_full"],
+    return {"problems": probs, "overflow": res.overflow, "culled": res.culled_full,
             "res": res}
