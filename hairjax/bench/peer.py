@@ -77,7 +77,8 @@ def scene_config(args, which, tmp):
         c = base.camera
         same = (c.position == PEER_VIEW["position"] and c.target == PEER_VIEW["target"]
                 and c.up == PEER_VIEW["up"] and c.fov == PEER_VIEW["fov"])
-        log(f"# straight_real.toml camera {'matches' if same else 'DIFFERS FROM'} docs/peer.md's view")
+        verdict = "matches" if same else "DIFFERS FROM"
+        log(f"# straight_real.toml camera {verdict} docs/peer.md's view")
         label = "straight.hair"
     else:
         base = config_from_dict({"name": "peer_procedural", "scene": {

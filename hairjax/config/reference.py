@@ -44,9 +44,9 @@ def configs_doc() -> str:
             "error line naming the file, the key and the value.\n\n"
             "`camera` frames the scene's bounding box automatically unless `position` is given; "
             "views are directions from the target toward the camera in a z-up world (`back` = +y, "
-            "the peer benchmark's view of straight.hair, docs/peer.md; `front` = -y, the procedural grooms' face; `side` "
-            "= +x; `top` = +z; or `+x`..`-z`, or 3 numbers). Paths in `scene.file` are relative "
-            "to the config's folder.\n\n"
+            "the peer benchmark's view of straight.hair, docs/peer.md; `front` = -y, the "
+            "procedural grooms' face; `side` = +x; `top` = +z; or `+x`..`-z`, or 3 numbers). "
+            "Paths in `scene.file` are relative to the config's folder.\n\n"
             + reference_markdown())
 
 

@@ -129,7 +129,8 @@ class ImageConfig:
     width: int = _f(512, integer(1, 16384), "pixels")
     height: int = _f(512, integer(1, 16384), "pixels")
     background: tuple[float, float, float] = _f((0.0, 0.0, 0.0), vec3(0.0, 1.0),
-                                                "linear RGB (black, as the peer benchmark's Mitsuba scene)")
+                                                "linear RGB (black, as the peer benchmark's "
+                                                "Mitsuba scene)")
 
 
 @dataclass(frozen=True)
