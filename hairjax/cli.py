@@ -281,7 +281,7 @@ def _run_experiment(args: argparse.Namespace) -> int:
     if args.figures or args.figures_only:
         from hairjax.experiments.figures import make_figures
 
-        written = make_figures(out, args.figures_dir)
+        written = make_figures(out, args.figures_dir, args.cache)
         print(f"figures: {len(written)} files -> {Path(args.figures_dir or out / 'figures')}")
     return 0
 

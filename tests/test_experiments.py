@@ -75,6 +75,12 @@ def test_every_table_states_its_preset_and_scaling(ci):
                                            "stratified windows of 4x4 (margin 2): 0.10%") in md
         assert f"renderer git {res['git']}" in md and res["command"] in md
         assert "| straight | straight | 200 (10,000) |" in md
+        # The cache by how it was given (the command keeps the path typed), the renders' EXRs
+        # relative to it: no path of this machine elsewhere.
+        assert res["cache_dir"] == "the --cache folder"
+        assert "taken from the cache (the --cache folder)" in md
+        assert all((ci["cache"] / r["exr"]).is_file() and not Path(r["exr"]).is_absolute()
+                   for r in res["renders"])
 
 
 def test_table2_and_3_layout_and_values(ci):
@@ -177,6 +183,20 @@ def test_rerun_takes_every_render_from_the_cache(ci, monkeypatch, tmp_path, caps
     assert again["rows"][0]["cones"] == ci["res"]["table2"]["rows"][0]["cones"]
     assert again["rows"][0]["rules"] == ci["res"]["table2"]["rows"][0]["rules"]
     assert "0 rendered, 6 cached" in capsys.readouterr().out
+
+
+def test_results_name_the_render_cache_by_where_it_is_found(monkeypatch, tmp_path):
+    from hairjax.experiments.cache import cache_label, default_cache_dir
+
+    monkeypatch.delenv("HAIRJAX_EXPERIMENT_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_label(default_cache_dir()) == "$XDG_CACHE_HOME/hairjax/experiments"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    assert cache_label(default_cache_dir()) == "~/.cache/hairjax/experiments"
+    monkeypatch.setenv("HAIRJAX_EXPERIMENT_CACHE", str(tmp_path / "c"))
+    assert cache_label(tmp_path / "c") == "$HAIRJAX_EXPERIMENT_CACHE"
+    assert cache_label(tmp_path / "elsewhere") == "the --cache folder"
+    assert cache_label(Path("renders")) == "renders"
 
 
 def test_figures_are_written(ci):

@@ -25,7 +25,8 @@ from hairjax.paths import cache_dir
 from hairjax.renderer.output import write_outputs
 from hairjax.renderer.result import RenderResult
 
-__all__ = ["RenderCache", "code_fingerprint", "default_cache_dir", "environment", "render_key"]
+__all__ = ["RenderCache", "cache_label", "code_fingerprint", "default_cache_dir", "environment",
+           "render_key"]
 
 _PACKAGE = Path(__file__).resolve().parents[1]
 _NOT_RENDERER = ("experiments", "bench", "cli.py")
@@ -90,10 +91,28 @@ def render_key(cfg, frame: int, pixels=None) -> str:
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:24]
 
 
+CACHE_ENV = "HAIRJAX_EXPERIMENT_CACHE"
+
+
 def default_cache_dir() -> Path:
     """``$HAIRJAX_EXPERIMENT_CACHE``, else ``experiments`` under the user's cache home
     (``hairjax.paths.cache_dir``)."""
-    return cache_dir("experiments", "HAIRJAX_EXPERIMENT_CACHE")
+    return cache_dir("experiments", CACHE_ENV)
+
+
+def cache_label(root) -> str:
+    """How results name the render cache in ``root`` without this machine's paths: by where
+    ``default_cache_dir`` found it (``$HAIRJAX_EXPERIMENT_CACHE``,
+    ``$XDG_CACHE_HOME/hairjax/experiments`` or ``~/.cache/hairjax/experiments``), as given when
+    it is a relative path, else "the --cache folder"."""
+    root = Path(root)
+    if root == default_cache_dir():
+        if os.environ.get(CACHE_ENV):
+            return f"${CACHE_ENV}"
+        xdg = os.environ.get("XDG_CACHE_HOME", "")
+        return ("$XDG_CACHE_HOME" if xdg and Path(xdg).is_absolute() else "~/.cache") + (
+            "/hairjax/experiments")
+    return root.as_posix() if not root.is_absolute() else "the --cache folder"
 
 
 class RenderCache:

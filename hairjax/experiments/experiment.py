@@ -8,7 +8,13 @@ import time
 from pathlib import Path
 
 from hairjax.experiments import paper_numbers as paper
-from hairjax.experiments.cache import RenderCache, code_fingerprint, default_cache_dir, environment
+from hairjax.experiments.cache import (
+    RenderCache,
+    cache_label,
+    code_fingerprint,
+    default_cache_dir,
+    environment,
+)
 from hairjax.experiments.markdown import markdown
 from hairjax.experiments.runner import Runner
 from hairjax.experiments.spec import load_spec
@@ -91,7 +97,7 @@ def run_experiment(config, preset: str = "cpu", out=None, *, cache_dir=None, rer
         "counts": run.counts,
         "render_wall_seconds": run.render_seconds,
         "wall_seconds": time.perf_counter() - t0,
-        "cache_dir": str(cache.root),
+        "cache_dir": cache_label(cache.root),  # renders' "exr" paths are relative to it
         "paper": PAPER_TABLES[spec.table],
     }
     res["notes"] = _notes(res)

@@ -1,7 +1,7 @@
 """The paper's Figures 2-10 and the error-against-run-time plot, from a results folder.
 
-``make_figures(results_dir)`` reads every ``tableN.json`` there (and the cached EXRs their
-renders point to) and draws what they support, each as PNG and PDF:
+``make_figures(results_dir)`` reads every ``tableN.json`` there (and the EXRs their renders
+name in the render cache) and draws what they support, each as PNG and PDF:
 
 - ``fig6_rms_vs_rate``: cone RMS against the rate, per scene (table2/3), ours beside the paper's;
 - ``fig7_speedup_vs_spp``: reference time over cone time against samples per pixel (table2/3);
@@ -93,7 +93,7 @@ def _label(scene: str) -> str:
     return PAPER_ROWS.get(scene, scene)
 
 
-def fig_rms_speedup(results, figures_dir, written) -> None:
+def fig_rms_speedup(results, figures_dir, written, cache) -> None:
     rows = _sweep_rows(results)
     if not rows:
         return
@@ -126,7 +126,7 @@ def fig_rms_speedup(results, figures_dir, written) -> None:
         _save(fig, figures_dir, name, written)
 
 
-def fig_speedup_at_equivalence(results, figures_dir, written) -> None:
+def fig_speedup_at_equivalence(results, figures_dir, written, cache) -> None:
     rows = _sweep_rows(results)
     if not rows:
         return
@@ -171,7 +171,7 @@ def _pareto(points):
     return front
 
 
-def fig_error_vs_time(results, figures_dir, written) -> None:
+def fig_error_vs_time(results, figures_dir, written, cache) -> None:
     pts = [p for t in ("table2", "table3") for p in results.get(t, {}).get("points", [])]
     if not pts:
         return
@@ -229,16 +229,17 @@ def _renders(results) -> dict:
     return {r["key"]: r for res in results.values() for r in res.get("renders", [])}
 
 
-def _read(rec) -> dict | None:
+def _read(cache, rec) -> dict | None:
+    """The channels of a render record's EXR (its path relative to the render cache)."""
     from hairjax.experiments.cache import read_channels
 
     try:
-        return read_channels(rec["exr"])
+        return read_channels(cache.root / rec["exr"])
     except (OSError, KeyError, ValueError, TypeError):
         return None
 
 
-def fig_tests(results, figures_dir, written) -> None:
+def fig_tests(results, figures_dir, written, cache) -> None:
     res = results.get("table6") or results.get("table5")
     if not res:
         return
@@ -259,7 +260,7 @@ def fig_tests(results, figures_dir, written) -> None:
                 keys = row[m].get("keys") or _keys_of(recs, row["scene"], m, row[m]["rate"])
                 for v in ("aabb", "hybrid"):
                     rec = recs.get(keys.get(v)) if keys else None
-                    px = _read(rec) if rec else None
+                    px = _read(cache, rec) if rec else None
                     if px is not None:
                         data = _bin(px["tests"][..., 1] / (rec["rate"] ** 2))
                         variant = "AABB" if v == "aabb" else "hybrid"
@@ -312,7 +313,7 @@ def _detail(img: np.ndarray) -> np.ndarray:
     return np.repeat(np.repeat(crop, k, axis=0), k, axis=1)
 
 
-def fig_details(results, figures_dir, written) -> None:
+def fig_details(results, figures_dir, written, cache) -> None:
     """Per scene: each rate's detail, its x5 absolute difference from reference frame 0 and
     its FLIP error map (per window on a window sample), beside the reference's detail."""
     rows = _sweep_rows(results)
@@ -328,20 +329,20 @@ def fig_details(results, figures_dir, written) -> None:
     w = (res["scaled"].get("windows") or {})
     wins = None if not w else sample_windows(*w["frame"], w["count"], w["size"], w["margin"],
                                              res["spec"]["seed"])
-    crops = _detail_crops(res, rows, cov) if wins is not None else {}
+    crops = _detail_crops(res, rows, cov, cache) if wins is not None else {}
     for scene, row in rows.items():
         if scene in crops:
             ref, imgs = crops[scene]
         else:
             ref_rec = _renders(results).get(row["reference"]["keys"][0])
-            ref = _read(ref_rec) if ref_rec else None
+            ref = _read(cache, ref_rec) if ref_rec else None
             if ref is None:
                 continue
             cones = sorted((r, c) for (r, cv), c in row["cones"].items() if cv == cov)
             imgs = []
             for r, c in cones:
                 rec = _renders(results).get(c["keys"][0])
-                px = _read(rec) if rec else None
+                px = _read(cache, rec) if rec else None
                 if px is not None:
                     imgs.append((r, px["image"]))
         if not imgs:
@@ -374,25 +375,24 @@ def fig_details(results, figures_dir, written) -> None:
         _save(fig, figures_dir, f"detail_{scene}", written)
 
 
-def _square_runner(res, size: int, frame: int, what: str):
+def _square_runner(res, cache, size: int, frame: int, what: str):
     """A Runner of the results' spec for a ``size``-square image with every pixel rendered: the
     whole frame (``frame`` 0) or its centred window of a ``frame``-high frame. It renders in the
-    table's tile shape, so its renders compile nothing new, and shares the results' cache."""
-    from hairjax.experiments.cache import RenderCache
+    table's tile shape, so its renders compile nothing new, and shares the render cache."""
     from hairjax.experiments.runner import Runner
     from hairjax.experiments.spec import spec_from_dict
 
-    table = Runner(spec_from_dict(res["spec"], source=res["config"]), RenderCache(res["cache_dir"]))
+    table = Runner(spec_from_dict(res["spec"], source=res["config"]), cache)
     d = {**res["spec"], "windows": 0, "width": size, "height": size, "frame": frame}
     spec = spec_from_dict(d, source=f"{res['config']} ({what})")
-    return Runner(spec, RenderCache(res["cache_dir"]), tile_pixels=table.rendered_pixels)
+    return Runner(spec, cache, tile_pixels=table.rendered_pixels)
 
 
-def _detail_crops(res, rows, cov) -> dict:
+def _detail_crops(res, rows, cov, cache) -> dict:
     """On a window sample: scene -> (reference frame 0 {"image"}, [(rate, cone image)]) of a
-    centred ``detail_size`` crop of the full frame (the results' cache serves a re-run)."""
-    run = _square_runner(res, res["spec"].get("detail_size", DETAIL_CROP), res["spec"]["height"],
-                         "detail crops")
+    centred ``detail_size`` crop of the full frame (the render cache serves a re-run)."""
+    run = _square_runner(res, cache, res["spec"].get("detail_size", DETAIL_CROP),
+                         res["spec"]["height"], "detail crops")
     spec = run.spec
     out = {}
     for scene in spec.scenes:
@@ -406,7 +406,7 @@ def _detail_crops(res, rows, cov) -> dict:
     return out
 
 
-def fig1_scenes(results, figures_dir, written) -> None:
+def fig1_scenes(results, figures_dir, written, cache) -> None:
     """Figure 1: a whole frame (the spec's ``figure1_size`` square) of each scene by the cone
     tracer at its equivalent rate (the highest rate rendered when none is), rendered here (the
     results' cache serves a re-run) at the results' scene scales."""
@@ -417,7 +417,7 @@ def fig1_scenes(results, figures_dir, written) -> None:
     from hairjax.renderer.output import srgb_encode
 
     rows = _sweep_rows(results)
-    run = _square_runner(res, size, 0, "Figure 1")
+    run = _square_runner(res, cache, size, 0, "Figure 1")
     spec = run.spec
     panels = []
     for scene in spec.scenes:
@@ -442,11 +442,18 @@ FIGURES = (fig_rms_speedup, fig_speedup_at_equivalence, fig_error_vs_time, fig_t
            fig_details, fig1_scenes)
 
 
-def make_figures(results_dir, figures_dir=None) -> list[Path]:
-    """Draw every figure the results in ``results_dir`` support; returns the files written."""
+def make_figures(results_dir, figures_dir=None, cache_dir=None) -> list[Path]:
+    """Draw every figure the results in ``results_dir`` support; returns the files written.
+
+    ``cache_dir``: the render cache the results' renders are in (default
+    ``cache.default_cache_dir()``, as ``run_experiment``'s); a record's ``exr`` is relative to it.
+    """
+    from hairjax.experiments.cache import RenderCache, default_cache_dir
+
+    cache = RenderCache(cache_dir or default_cache_dir())
     results = load_results(results_dir)
     figures_dir = Path(figures_dir) if figures_dir else Path(results_dir) / "figures"
     written: list[Path] = []
     for fig in FIGURES:
-        fig(results, figures_dir, written)
+        fig(results, figures_dir, written, cache)
     return written

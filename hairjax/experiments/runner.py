@@ -72,7 +72,7 @@ class Render:
     bvh_stats: dict
     strands: int
     cached: bool
-    exr: str
+    exr: str  # the EXR's path in the render cache (relative to its folder)
     image: np.ndarray | None = None
     alpha: np.ndarray | None = None
     tests: np.ndarray | None = None
@@ -302,7 +302,8 @@ class Runner:
                       coverage=rr.coverage if rr.method == "cone" else None, seed=rr.seed,
                       frame=int(meta.get("frame", 0)), timings=meta["timings"],
                       counters=meta["counters"], status=meta["status"], bvh_stats=meta["bvh"],
-                      strands=int(meta["strands"]), cached=cached, exr=str(exr),
+                      strands=int(meta["strands"]), cached=cached,
+                      exr=Path(exr).relative_to(self.cache.root).as_posix(),
                       image=np.asarray(arrays["image"]), alpha=np.asarray(arrays["alpha"]),
                       tests=np.asarray(arrays["tests"]))
 
