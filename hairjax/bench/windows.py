@@ -5,8 +5,8 @@
     python -m hairjax.bench.windows --quick     # procedural straight, 64x64, reference 4x4
 
 The paper's tables at the ``cpu`` preset measure each scene on a seeded, stratified sample of
-small windows (``experiments/windows.py``). This benchmark checks that estimate once against
-the truth: it renders ``straight.hair`` (``configs/scenes/straight_real.toml``, the file's
+small windows (``hairjax/experiments/windows.py``). This benchmark checks that estimate once
+against the truth: it renders ``straight.hair`` (``configs/scenes/straight_real.toml``, the file's
 transparency) as whole frames -- the stochastic reference (method "ray", --ref-rate) with seeds
 0 and 1, and the cone tracer (rays5) at --rates -- and measures each image against reference
 seed 0 twice:
