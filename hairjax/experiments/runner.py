@@ -73,7 +73,7 @@ class Render:
     bvh_stats: dict
     strands: int
     cached: bool
-    exr: str
+    exr: str  # the EXR's path in the render cache (relative to its folder)
     # the whole frame's estimated times (``frame_time.FrameTime.to_dict``) when the render is a
     # window sample timed on a strided sample of the frame; ``timings`` are then the window
     # sample's own
@@ -339,7 +339,8 @@ class Runner:
                       coverage=cone_variant(rr) if rr.method == "cone" else None, seed=rr.seed,
                       frame=int(meta.get("frame", 0)), timings=meta["timings"],
                       counters=meta["counters"], status=meta["status"], bvh_stats=meta["bvh"],
-                      strands=int(meta["strands"]), cached=cached, exr=str(exr),
+                      strands=int(meta["strands"]), cached=cached,
+                      exr=Path(exr).relative_to(self.cache.root).as_posix(),
                       frame_time=meta.get("frame_time"), config=meta.get("config"),
                       image=np.asarray(arrays["image"]), alpha=np.asarray(arrays["alpha"]),
                       tests=np.asarray(arrays["tests"]))
