@@ -44,7 +44,7 @@ __all__ = [
     "procedural_names",
 ]
 
-# Used when hairjax.scenes cannot be imported; scenes.scene_names() is the authority otherwise.
+# The paper's six scenes, as the error messages list them (scenes.scene_names() decides).
 SCENE_NAMES = ("curly", "dark_straight", "natural", "straight", "wavy", "wavy_thin")
 DATA_PREFIXES = ("hairjax-data:", "${HAIRJAX_DATA}")
 # Directions from the target toward the camera, for a z-up world. scenes.py's grooms face -y
@@ -57,11 +57,10 @@ VIEWS = {"front": (0.0, -1.0, 0.0), "back": (0.0, 1.0, 0.0), "side": (1.0, 0.0, 
 
 
 def procedural_names() -> tuple[str, ...]:
-    """The procedural scene names (``hairjax.scenes``'s, or the paper's six before it exists)."""
-    try:
-        from hairjax.scenes import scene_names
-    except ImportError:
-        return SCENE_NAMES
+    """The procedural scene names (``hairjax.scenes``'s; imported here, not at the top, since
+    the grooms' module reads configs too)."""
+    from hairjax.scenes import scene_names
+
     return tuple(scene_names())
 
 
