@@ -167,14 +167,15 @@ def test_table5_bvh_memory_transfer_and_speedup(ci):
     assert row["hybrid"]["obb_storage"] == "derived"
     assert row["hybrid_matrix"]["obb_storage"] == "matrix"
     assert row["hybrid_matrix"]["bytes"] > row["hybrid"]["bytes"]
-    assert row["aabb"]["transfer_seconds"] > 0 and row["hybrid"]["obb_leaves"] > 0
+    assert row["aabb"]["transfer_seconds"] is None and row["hybrid"]["obb_leaves"] > 0
     for m in ("ray", "cone"):
         assert row[m]["speedup"] == pytest.approx(row[m]["aabb_seconds"] / row[m]["hybrid_seconds"])
     assert row["ray"]["rate"] == 4 and row["ray"]["frames"] == 2 and row["cone"]["rate"] == 1
     head = _md_rows(ci["md"]["table5"], "Scene")[0]
-    assert head[2:7] == ["AABB size", "AABB host copy", "Hybrid size", "Hybrid host copy",
-                         "Memory"]  # the CPU backend: a host copy, not a transfer
-    assert head[7] == "Hybrid (matrix) size"
+    # the paper's matrix layout leads; on the CPU backend no transfer column (it measures none)
+    assert head[2:7] == ["AABB size", "Hybrid (matrix) size", "Memory (matrix)",
+                         "Hybrid (derived) size", "Memory (derived)"]
+    assert not any("transfer" in h or "copy" in h for h in head)
 
 
 def test_table6_reduction_matches_the_per_pixel_counts(ci):
@@ -213,8 +214,8 @@ def test_renders_only_what_each_table_needs(ci):
     # rates and the reference, each a scene of its own prepared
     # table3's analytic variant (one more scene prepared); each of the 10 window renders also
     # renders the frame's strided sample for its time, and the reference's frame 0 a discarded
-    # warm-up before it
-    assert ci["calls"] == {"prepare": 7, "render": 13 + 1 + 10 + 1}
+    # warm-up before it; Figures 9-10's centred crop, per BVH (two more scenes) and tracer
+    assert ci["calls"] == {"prepare": 6 + 1 + 2, "render": 13 + 1 + 10 + 1 + 4}
 
 
 def test_rerun_takes_every_render_from_the_cache(ci, monkeypatch, tmp_path, capsys):

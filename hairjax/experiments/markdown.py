@@ -281,40 +281,51 @@ def _mib(n) -> str:
 
 
 def bvh_table(res: dict) -> str:
+    """Table 5. The paper stores its OBB leaves as matrices, so the matrix layout leads the
+    memory comparison; the derived layout (the renders') follows. The paper's transfer time is
+    a host-to-device copy: on a CPU backend ``jax.device_put`` copies nothing of the kind (it
+    may alias the buffer), so the column is left out there."""
     methods = res["spec"]["methods"]
     host = res["environment"]["backend"] == "cpu"
-    move = "host copy" if host else "transfer"
-    head = ["Scene", "", "AABB size", f"AABB {move}", "Hybrid size", f"Hybrid {move}",
-            "Memory", "Hybrid (matrix) size", f"Hybrid (matrix) {move}", "Memory (matrix)"] + [
-            f"Speedup ({m})" for m in methods] + [f"Trace speedup ({m})" for m in methods]
+    layouts = (("Hybrid (matrix)", "hybrid_matrix", "Memory (matrix)"),
+               ("Hybrid (derived)", "hybrid", "Memory (derived)"))
+    head = ["Scene", "", "AABB size"] + ([] if host else ["AABB transfer"])
+    for name, _, mem in layouts:
+        head += [f"{name} size"] + ([] if host else [f"{name} transfer"]) + [mem]
+    head += [f"Speedup ({m})" for m in methods] + [f"Trace speedup ({m})" for m in methods]
     body = []
+    ms = lambda v: [] if host else [f"{v['transfer_seconds'] * 1e3:.3g} ms"]
     for row in res["rows"]:
-        a, h = row["aabb"], row["hybrid"]
-        hm = row.get("hybrid_matrix")
-        ms = lambda v: f"{v['transfer_seconds'] * 1e3:.3g} ms"
-        body.append([row["scene"], "ours", _mib(a["bytes"]), ms(a), _mib(h["bytes"]), ms(h),
-                     f"{row['memory_overhead_percent']:+.1f}%"]
-                    + ([_mib(hm["bytes"]), ms(hm), f"{hm['memory_overhead_percent']:+.1f}%"]
-                       if hm else ["—"] * 3)
-                    + [f"{row[m]['speedup']:.2f} ({row[m]['rate']}x{row[m]['rate']})"
-                       for m in methods] + [f"{row[m]['trace_speedup']:.2f}" for m in methods])
+        a = row["aabb"]
+        cells = [row["scene"], "ours", _mib(a["bytes"])] + ms(a)
+        for _, key, _ in layouts:
+            v = row.get(key)
+            over = row["memory_overhead_percent"] if key == "hybrid" else (
+                v["memory_overhead_percent"] if v else None)
+            cells += ([_mib(v["bytes"])] + ms(v) + [f"{over:+.1f}%"] if v else
+                      ["—"] * (2 if host else 3))
+        body.append(cells + [f"{row[m]['speedup']:.2f} ({row[m]['rate']}x{row[m]['rate']})"
+                             for m in methods] + [f"{row[m]['trace_speedup']:.2f}"
+                                                  for m in methods])
         name = _row_name(row)
         if name in paper.BVH:
             b = paper.BVH[name]
             sp = {"ray": f"{b[4]:.2f}", "cone": f"{b[5]:.2f}"}
-            body.append([name, "paper", f"{b[0]} MB", f"{b[1]:.2f} s", f"{b[2]} MB",
-                         f"{b[3]:.2f} s", f"{100 * (b[2] / b[0] - 1):+.1f}%", "—", "—", "—"]
-                        + [sp[m] for m in methods] + ["—" for _ in methods])
-    where = ("on this CPU backend a host-memory copy, not a bus transfer (none at all where "
-             "XLA aliases the buffer)" if host else "host to device")
+            theirs = [name, "paper", f"{b[0]} MB"] + ([] if host else [f"{b[1]:.2f} s"])
+            theirs += [f"{b[2]} MB"] + ([] if host else [f"{b[3]:.2f} s"])
+            theirs += [f"{100 * (b[2] / b[0] - 1):+.1f}%"] + ["—"] * (2 if host else 3)
+            body.append(theirs + [sp[m] for m in methods] + ["—" for _ in methods])
+    copy = ("Transfer: median of {n} `jax.device_put` copies of the threaded BVH arrays from "
+            "numpy to the device. ").format(n=res["spec"]["transfer_repeats"]) if not host else (
+            "No transfer column: on a CPU backend `jax.device_put` makes no bus transfer (it may "
+            "alias the host buffer), so it measures nothing the paper's column does. ")
     return _table(head, body) + (
-        "\n\nSpeedup: AABB time over hybrid time (below 1: the hybrid is slower), whole render; "
-        "trace speedup: the tracing phase alone; times are medians over the frames. "
-        f"{move.capitalize()}: median of {res['spec']['transfer_repeats']} `jax.device_put` "
-        f"copies of the threaded BVH arrays from numpy to the default device ({where}). Hybrid: "
-        "OBB frames derived from the segments at traversal (`obb_storage = \"derived\"`, the "
-        "renders' layout); hybrid (matrix): OBB frames stored as matrices "
-        "(`obb_storage = \"matrix\"`).")
+        "\n\nHybrid (matrix): OBB frames stored as 3x4 matrices (`obb_storage = \"matrix\"`), "
+        "the paper's layout and the one its memory overhead compares with; hybrid (derived): "
+        "frames rebuilt from the segments at traversal (`obb_storage = \"derived\"`, the "
+        "renders' layout, one byte per node). Memory: size over the AABB tree's. "
+        + copy + "Speedup: AABB time over hybrid time (below 1: the hybrid is slower), whole "
+        "render; trace speedup: the tracing phase alone; times are medians over the frames.")
 
 
 def tests_table(res: dict) -> str:

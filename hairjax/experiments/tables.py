@@ -105,7 +105,8 @@ def ray_points(run: Runner, scene: str, bvh: str, ref: dict) -> list[dict]:
         r = run.render(scene, bvh, "ray", rate, frame=s.repeats)
         e = error_metrics(ref["mean_image"], r.image, run.windows)
         out.append({"method": "ray", "rate": rate, "spp": rate * rate, "seconds": r.seconds,
-                    "rms": e["rms"], "flip": e["flip"], "ssim": e["ssim"], "key": r.key})
+                    "rms": e["rms"], "flip": e["flip"], "ssim": e["ssim"], "key": r.key,
+                    "vs_frame0": error_metrics(ref["image"], r.image, run.windows)})
     return out
 
 
@@ -153,6 +154,13 @@ def cone_sweep(run: Runner) -> dict:
                            **{k: p[k] for k in ("rate", "spp", "coverage", "rms", "flip",
                                                 "ssim")}, "vs_mean": p["vs_mean"]})
         points += [{"scene": scene, "coverage": None, **p} for p in rays]
+        if ref["frame_errors"]:  # the reference's own frames 1.. against frame 0
+            fe = ref["frame_errors"]
+            points.append({"scene": scene, "method": "reference", "coverage": None,
+                           "rate": s.reference_rate, "spp": s.reference_rate ** 2,
+                           "seconds": ref["median_seconds"],
+                           "vs_frame0": {m: statistics.fmean(e[m] for e in fe)
+                                         for m in ("rms", "flip", "ssim")}})
         rows.append({"scene": scene, "reference": _ref_public(ref), "cones": cones,
                      "columns": list(s.rates), "equivalent_rate": eq,
                      "rules": rules(s, cones, ref, rays), "variants": variants,
@@ -211,14 +219,19 @@ def _shares(sec: dict) -> dict:
     return {p: 100.0 * sec[p] / total for p in PHASES}
 
 
-def transfer_seconds(tree, repeats: int) -> float:
+def transfer_seconds(tree, repeats: int) -> float | None:
     """Median seconds of ``jax.device_put`` of the threaded BVH arrays from numpy (one untimed
     copy first), each copy waited for with ``block_until_ready``. Only the arrays the BVH owns
-    (``Threaded.owned``: a "derived" hybrid's segment references are the primitives')."""
+    (``Threaded.owned``: a "derived" hybrid's segment references are the primitives'). None on
+    a CPU backend: there the put is no host-to-device transfer (it may alias the buffer, and
+    trees of every size take the same fraction of a millisecond), so it measures nothing the
+    paper's does."""
     import jax
 
-    host = jax.tree.map(np.asarray, tree.owned())
     dev = jax.devices()[0]
+    if dev.platform == "cpu":
+        return None
+    host = jax.tree.map(np.asarray, tree.owned())
     jax.block_until_ready(jax.device_put(host, dev))
     times = []
     for _ in range(repeats):
