@@ -6,8 +6,9 @@ name in the render cache) and draws what they support, each as PNG and PDF:
 - ``fig6_rms_vs_rate``: cone RMS against the rate, per scene (table2/3), ours beside the paper's;
 - ``fig7_speedup_vs_spp``: reference time over cone time against samples per pixel (table2/3);
 - ``fig8_speedup_at_equivalence``: that speedup at the lowest equivalent rate, per scene;
-- ``error_vs_time``: RMS against seconds, stochastic rays at every rate rendered and the cone at
-  every rate and coverage mode, per scene, with the Pareto front (table2/3);
+- ``error_vs_time``: RMS against reference frame 0 against the tables' times, stochastic rays
+  at every rate rendered, every cone variant at every rate and the reference's other frames,
+  per scene, with the Pareto front (table2/3);
 - ``fig9_tests`` / ``fig10_tests``: per-pixel primitive (ray/cone-cylinder) tests per sample,
   AABB vs hybrid, rays vs cones, in the paper's colour bins (table6, or table5);
 - ``detail_SCENE``: the cone images at each rate, the reference, |cone - reference| x 5
@@ -110,13 +111,21 @@ def fig_rms_speedup(results, figures_dir, written, cache) -> None:
         for scene, row in rows.items():
             cones = sorted((r, c) for (r, cv), c in row["cones"].items() if cv == cov)
             x = [r if xs == "rate" else r * r for r, _ in cones]
-            ax.plot(x, [value(c, row["reference"]) for _, c in cones], "o-", label=scene)
+            y = [value(c, row["reference"]) for _, c in cones]
+            if xs == "spp":  # the spread: the reference frames' and the timing runs' ranges
+                lo, hi = zip(*(_speedup_range(c, row["reference"]) for _, c in cones))
+                ax.errorbar(x, y, yerr=[np.subtract(y, lo), np.subtract(hi, y)], fmt="o-",
+                            capsize=2, label=scene)
+            else:
+                ax.plot(x, y, "o-", label=scene)
         for prow in paper.ROWS:
             rs = sorted(paper.CONE[prow])
             axp.plot([r if xs == "rate" else r * r for r in rs], [paper_value(prow, r) for r in rs],
                      "s--", label=prow)
-        for a, title in ((ax, f"ours ({next(iter(results.values()))['preset']})"),
-                         (axp, "paper (GTX 780 Ti, 1024x1024)")):
+        res0 = next(iter(results.values()))
+        ours_title = f"ours ({res0['preset']})" + (
+            f"; times: {_time_label(res0['spec'])}" if xs == "spp" else "")
+        for a, title in ((ax, ours_title), (axp, "paper (GTX 780 Ti, 1024x1024)")):
             a.set_xlabel("super-sampling rate N (NxN)" if xs == "rate" else "samples per pixel")
             a.set_ylabel(ylabel)
             a.set_title(title)
@@ -133,17 +142,20 @@ def fig_speedup_at_equivalence(results, figures_dir, written, cache) -> None:
     plt = _plt()
     cov = _primary(results)
     scenes = list(rows)
-    ours = []
+    ours, err = [], []
     for s in scenes:
         eq = rows[s]["equivalent_rate"]
         c = rows[s]["cones"].get((eq, cov)) if eq else None
         ours.append(rows[s]["reference"]["median_seconds"] / c["median_seconds"] if c else
                     np.nan)
+        lo, hi = _speedup_range(c, rows[s]["reference"]) if c else (np.nan, np.nan)
+        err.append((ours[-1] - lo, hi - ours[-1]))
     theirs = [paper.speedup_at_equivalence(_label(s)) if _label(s) in paper.CONE else np.nan
               for s in scenes]
     fig, ax = plt.subplots(figsize=(7, 3.5))
     x = np.arange(len(scenes))
-    ax.bar(x - 0.2, ours, 0.4, label="ours")
+    ax.bar(x - 0.2, ours, 0.4, yerr=np.transpose(err), capsize=3,
+           label="ours (range: reference frames' and cone runs' times)")
     ax.bar(x + 0.2, theirs, 0.4, label="paper")
     for i, s in enumerate(scenes):
         eq = rows[s]["equivalent_rate"]
@@ -155,11 +167,18 @@ def fig_speedup_at_equivalence(results, figures_dir, written, cache) -> None:
     res = next(results[t] for t in ("table2", "table3") if t in results)
     rr = res["spec"]["reference_rate"]
     ax.set_title(f"against the stochastic {rr}x{rr} reference's median time "
-                 f"({res['spec']['repeats']} frames); equivalence: {res['equivalence_rule']}",
-                 fontsize=7)
+                 f"({res['spec']['repeats']} frames); equivalence: {res['equivalence_rule']}\n"
+                 f"times: {_time_label(res['spec'])}", fontsize=7)
     ax.legend()
     ax.grid(axis="y", alpha=0.3)
     _save(fig, figures_dir, "fig8_speedup_at_equivalence", written)
+
+
+def _speedup_range(cone: dict, ref: dict) -> tuple[float, float]:
+    """The reference-over-cone speedup's range over the reference frames' and the cone's
+    timing runs' times: (fastest reference / slowest cone, slowest reference / fastest cone)."""
+    return (ref["min_seconds"] / max(cone["max_seconds"], 1e-12),
+            ref["max_seconds"] / max(cone["min_seconds"], 1e-12))
 
 
 def _pareto(points):
@@ -172,36 +191,41 @@ def _pareto(points):
 
 
 def fig_error_vs_time(results, figures_dir, written, cache) -> None:
+    """RMS against reference frame 0 (the basis of the paper rule's 1.5% line) against the
+    tables' times: stochastic rays at every rate, each cone variant at every rate, and the
+    reference's other frames, per scene, with the Pareto front."""
     pts = [p for t in ("table2", "table3") for p in results.get(t, {}).get("points", [])]
     if not pts:
         return
     plt = _plt()
+    spec = next(results[t]["spec"] for t in ("table2", "table3") if t in results)
     scenes = list(dict.fromkeys(p["scene"] for p in pts))
     n = len(scenes)
     cols = min(3, n)
     fig, axes = plt.subplots((n + cols - 1) // cols, cols, figsize=(4.2 * cols, 3.6 * (
         (n + cols - 1) // cols)), squeeze=False, layout="constrained")
     for ax, scene in zip(axes.flat, scenes):
-        mine = {(p["method"], p["coverage"], p["rate"], p.get("reference_frame")): p
+        mine = {(p["method"], p["coverage"], p["rate"]): p
                 for p in pts if p["scene"] == scene}.values()
         groups: dict = {}
         for p in mine:
             groups.setdefault((p["method"], p["coverage"]), []).append(p)
         for (method, cov), g in sorted(groups.items(), key=lambda kv: str(kv[0])):
             g = sorted(g, key=lambda p: p["seconds"])
-            lab = "stochastic rays" if method == "ray" else f"cone ({cov})"
-            ax.plot([p["seconds"] for p in g], [_vs_mean(p) for p in g],
-                    "o-" if method == "cone" else "s:", label=lab)
+            lab = {"ray": "stochastic rays", "reference": "reference, other frames"}.get(
+                method, f"cone ({cov})")
+            style = {"ray": "s:", "reference": "*"}.get(method, "o-")
+            ax.plot([p["seconds"] for p in g], [_vs_frame0(p) for p in g], style, label=lab,
+                    **({"ms": 10, "color": "k"} if method == "reference" else {}))
             for p in g:
-                ax.annotate(f"{p['rate']}", (p["seconds"], _vs_mean(p)), fontsize=6,
+                ax.annotate(f"{p['rate']}", (p["seconds"], _vs_frame0(p)), fontsize=6,
                             xytext=(2, 2), textcoords="offset points")
-        front = _pareto([(p["seconds"], _vs_mean(p)) for p in mine])
+        front = _pareto([(p["seconds"], _vs_frame0(p)) for p in mine])
         if front:
             ax.step([t for t, _ in front], [e for _, e in front], where="post", color="k",
                     alpha=0.35, lw=3, label="Pareto front")
-        spec = next(results[t]["spec"] for t in ("table2", "table3") if t in results)
         ax.axhline(spec["equivalence_threshold"], color="gray", ls="--", lw=1,
-                   label="(a) paper bound (vs frame 0)")
+                   label="(a) paper bound")
         ax.set_xscale("log")
         ax.set_yscale("log")
         from matplotlib.ticker import FuncFormatter
@@ -210,8 +234,8 @@ def fig_error_vs_time(results, figures_dir, written, cache) -> None:
             axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
             axis.set_minor_formatter(FuncFormatter(
                 lambda v, _: f"{v:g}" if f"{v:.0e}"[0] in "25" else ""))
-        ax.set_xlabel("render time (s)")
-        ax.set_ylabel("RMS vs the reference frames' mean (%)")
+        ax.set_xlabel(_time_label(spec))
+        ax.set_ylabel("RMS vs reference frame 0 (%)")
         ax.set_title(scene)
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=6)
@@ -220,9 +244,17 @@ def fig_error_vs_time(results, figures_dir, written, cache) -> None:
     _save(fig, figures_dir, "error_vs_time", written)
 
 
-def _vs_mean(p) -> float:
-    """A point's RMS against the mean of the reference frames (cones carry it apart)."""
-    return p.get("vs_mean", p)["rms"]
+def _time_label(spec) -> str:
+    """What the tables' times are, for a time axis."""
+    if spec.get("windows") and spec.get("frame_samples"):
+        return (f"whole {spec['width']}x{spec['height']} frame's render time (s), from a "
+                "strided sample")
+    return "render time (s)"
+
+
+def _vs_frame0(p) -> float:
+    """A point's RMS against reference frame 0 (a cone's own ``rms`` is)."""
+    return p["vs_frame0"]["rms"] if "vs_frame0" in p else p["rms"]
 
 
 def _renders(results) -> dict:
@@ -250,6 +282,9 @@ def fig_tests(results, figures_dir, written, cache) -> None:
     cmap = ListedColormap(paper.TEST_BIN_COLORS)
     norm = BoundaryNorm(np.arange(len(paper.TEST_BINS) + 1) - 0.5, cmap.N)
     rows = res["rows"]
+    # on a window sample the windows' mosaic says nothing of where the tests go: a centred
+    # crop of the full frame, every pixel rendered (as the detail sheets'), per BVH and tracer
+    crops = _test_crops(res, cache) if res["scaled"].get("windows") else None
     for name, chosen in (("fig9_tests", [r for r in rows if r["scene"] in FIG9_SCENES]),
                          ("fig10_tests", [r for r in rows if r["scene"] not in FIG9_SCENES])):
         if not chosen:
@@ -259,10 +294,13 @@ def fig_tests(results, figures_dir, written, cache) -> None:
             for m in res["spec"]["methods"]:
                 keys = row[m].get("keys") or _keys_of(recs, row["scene"], m, row[m]["rate"])
                 for v in ("aabb", "hybrid"):
-                    rec = recs.get(keys.get(v)) if keys else None
-                    px = _read(cache, rec) if rec else None
+                    if crops is not None:
+                        px = crops.get((row["scene"], m, v))
+                    else:
+                        rec = recs.get(keys.get(v)) if keys else None
+                        px = _read(cache, rec) if rec else None
                     if px is not None:
-                        data = _bin(px["tests"][..., 1] / (rec["rate"] ** 2))
+                        data = _bin(px["tests"][..., 1] / (row[m]["rate"] ** 2))
                         variant = "AABB" if v == "aabb" else "hybrid"
                         panels.append((f"{_label(row['scene'])} - {variant} ({m}s)", data))
         if not panels:
@@ -280,6 +318,11 @@ def fig_tests(results, figures_dir, written, cache) -> None:
                           ticks=np.arange(len(paper.TEST_BINS)))
         cb.ax.set_xticklabels(paper.TEST_BIN_LABELS, fontsize=7)
         cb.set_label("primitive intersection tests per sample (the paper's bins)", fontsize=8)
+        if crops is not None:
+            size = res["spec"].get("detail_size", DETAIL_CROP)
+            fig.suptitle(f"a centred {size}x{size} crop of the "
+                         f"{res['spec']['width']}x{res['spec']['height']} frame, every pixel",
+                         fontsize=8)
         _save(fig, figures_dir, name, written)
 
 
@@ -304,7 +347,9 @@ def _keys_of(recs, scene, method, rate) -> dict:
 # upscaled to DETAIL_PIXEL x DETAIL_PIXEL screen pixels by repetition (no smoothing).
 DETAIL_CROP = 128
 DETAIL_PIXEL = 4
+HAIR_ALPHA = 0.01  # a pixel the reference covers at least this much counts as hair
 FIG1_SIZE = 512
+FIG1_BACKGROUND = (0.5, 0.5, 0.5)
 
 
 def _detail(img: np.ndarray) -> np.ndarray:
@@ -335,7 +380,7 @@ def fig_details(results, figures_dir, written, cache) -> None:
             ref, imgs = crops[scene]
         else:
             ref_rec = _renders(results).get(row["reference"]["keys"][0])
-            ref = _read(cache, ref_rec) if ref_rec else None
+            ref = _read(cache, ref_rec) if ref_rec else None  # image, alpha, tests
             if ref is None:
                 continue
             cones = sorted((r, c) for (r, cv), c in row["cones"].items() if cv == cov)
@@ -357,14 +402,20 @@ def fig_details(results, figures_dir, written, cache) -> None:
             axes[1, i].imshow(_detail(diff), interpolation="nearest")
             axes[1, i].set_title(f"difference {r}x{r} (x5)", fontsize=8)
             fm = flip_map(ref["image"], im, fwins)
-            axes[2, i].imshow(_detail(fm), cmap="magma", vmin=0, vmax=1,
-                              interpolation="nearest")
-            axes[2, i].set_title(f"FLIP {r}x{r} (mean {fm.mean():.3f})", fontsize=8)
+            shown = axes[2, i].imshow(_detail(fm), cmap="magma", vmin=0, vmax=1,
+                                      interpolation="nearest")
+            hair = np.asarray(ref["alpha"]) > HAIR_ALPHA
+            on_hair = f", hair {fm[hair].mean():.3f}" if hair.any() else ""
+            axes[2, i].set_title(f"FLIP {r}x{r}: mean {fm.mean():.3f}{on_hair}", fontsize=7)
         rr = res["spec"]["reference_rate"]
         axes[0, -1].imshow(_detail(srgb_encode(ref["image"])), interpolation="nearest")
         axes[0, -1].set_title(f"reference {rr}x{rr} (frame 0)", fontsize=8)
         for ax in axes.flat:
             ax.axis("off")
+        cb = fig.colorbar(shown, ax=axes[2, :], orientation="horizontal", fraction=0.04,
+                          pad=0.02)
+        cb.set_label("FLIP error per pixel (0: none, 1: largest); means over every pixel "
+                     f"shown and over hair (reference alpha > {HAIR_ALPHA:g})", fontsize=7)
         if scene in crops:
             size, (fw, fh) = res["spec"].get("detail_size", DETAIL_CROP), w["frame"]
             where = f"a centred {size}x{size} crop of the {fw}x{fh} frame, pixels repeated"
@@ -375,7 +426,7 @@ def fig_details(results, figures_dir, written, cache) -> None:
         _save(fig, figures_dir, f"detail_{scene}", written)
 
 
-def _square_runner(res, cache, size: int, frame: int, what: str):
+def _square_runner(res, cache, size: int, frame: int, what: str, overrides=()):
     """A Runner of the results' spec for a ``size``-square image with every pixel rendered: the
     whole frame (``frame`` 0) or its centred window of a ``frame``-high frame. It renders in the
     table's tile shape, so its renders compile nothing new, and shares the render cache."""
@@ -383,7 +434,8 @@ def _square_runner(res, cache, size: int, frame: int, what: str):
     from hairjax.experiments.spec import spec_from_dict
 
     table = Runner(spec_from_dict(res["spec"], source=res["config"]), cache)
-    d = {**res["spec"], "windows": 0, "width": size, "height": size, "frame": frame}
+    d = {**res["spec"], "windows": 0, "width": size, "height": size, "frame": frame,
+         "overrides": [*res["spec"].get("overrides", []), *overrides]}
     spec = spec_from_dict(d, source=f"{res['config']} ({what})")
     return Runner(spec, cache, tile_pixels=table.rendered_pixels)
 
@@ -400,8 +452,24 @@ def _detail_crops(res, rows, cov, cache) -> dict:
             continue
         ref = run.render(scene, spec.bvh[0], "ray", spec.reference_rate)
         rates = sorted(r for (r, cv) in rows[scene]["cones"] if cv == cov)
-        out[scene] = ({"image": ref.image},
+        out[scene] = ({"image": ref.image, "alpha": ref.alpha},
                       [(r, run.render(scene, spec.bvh[0], "cone", r, cov).image) for r in rates])
+        run.release(scene)
+    return out
+
+
+def _test_crops(res, cache) -> dict:
+    """(scene, method, "aabb" / "hybrid") -> {"tests"} of a centred ``detail_size`` crop of
+    the full frame at each method's compared rate (table5/6's)."""
+    run = _square_runner(res, cache, res["spec"].get("detail_size", DETAIL_CROP),
+                         res["spec"]["height"], "test-count crops")
+    out = {}
+    for row in res["rows"]:
+        scene = row["scene"]
+        for m in res["spec"]["methods"]:
+            for v in ("aabb", "hybrid"):
+                r = run.render(scene, v, m, row[m]["rate"])
+                out[(scene, m, v)] = {"tests": r.tests}
         run.release(scene)
     return out
 
@@ -417,7 +485,10 @@ def fig1_scenes(results, figures_dir, written, cache) -> None:
     from hairjax.renderer.output import srgb_encode
 
     rows = _sweep_rows(results)
-    run = _square_runner(res, cache, size, 0, "Figure 1")
+    # one background for every scene (a scene config's own, dark_straight's light grey, would
+    # set one panel apart): mid grey, on which both dark and blond hair read
+    run = _square_runner(res, cache, size, 0, "Figure 1",
+                         [f"image.background={list(FIG1_BACKGROUND)}"])
     spec = run.spec
     panels = []
     for scene in spec.scenes:
@@ -434,7 +505,7 @@ def fig1_scenes(results, figures_dir, written, cache) -> None:
                      + ("" if eq else " (none equivalent: highest rate)"), fontsize=8)
         ax.axis("off")
     fig.suptitle(f"cone tracing at the equivalent rate ({res['equivalence_rule']}), "
-                 f"{size}x{size}", fontsize=9)
+                 f"{size}x{size}, on a mid-grey background", fontsize=9)
     _save(fig, figures_dir, "fig1_scenes", written)
 
 

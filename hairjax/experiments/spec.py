@@ -167,9 +167,10 @@ class Spec:
                            "highest rate, so that all its rates share compiled passes (far less "
                            "compiling; the padding adds ~1-3 us per padded sample to the lower "
                            "rates' times); false pads only tiles at least 80% full")
-    detail_size: int = _f(128, integer(8, 1024), "detail sheets on a window sample: a centred "
-                          "crop this many pixels across of the full frame, rendered at every "
-                          "cone rate and the reference (the paper's Figures 2-5 crop 128)")
+    detail_size: int = _f(128, integer(8, 1024), "figures on a window sample: a centred crop "
+                          "this many pixels across of the full frame, every pixel rendered: the "
+                          "detail sheets (every cone rate and the reference; the paper's Figures "
+                          "2-5 crop 128) and Figures 9-10 (table5/6: per BVH and tracer)")
     figure1_size: int = _f(512, integer(16, 4096), "Figure 1's whole-frame renders: pixels per "
                            "side (the cone at each scene's equivalent rate)")
     overrides: tuple[str, ...] = _f((), _sets, "render-config overrides for every render, as "
