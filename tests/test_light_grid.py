@@ -249,9 +249,12 @@ def test_grid_render_is_the_bvh_render_and_errors():
     with pytest.raises(ConfigError, match=r"render\.shadow_rays"):
         cfg(shadow_rays="octree")
     # "auto" (the default) never errs: the grid where every light is directional, else the BVH
-    assert cfg().shadow_source == "grid" and cfg().render.shadow_rays == "auto"
+    # resolved when the config loads, so the config (and a render's JSON) names the walk
+    assert cfg().shadow_source == "grid" and cfg().render.shadow_rays == "grid"
     raw["render"] = {}
-    assert config_from_dict(raw).shadow_source == "bvh"
+    point = config_from_dict(raw)
+    assert point.shadow_source == "bvh" and point.render.shadow_rays == "bvh"
+    assert config_from_dict(point.to_dict()).render.shadow_rays == "bvh"  # a fixed point
     for shadows in ("volume", "avsm"):
         assert cfg(shadows=shadows).shadow_source == shadows
     with pytest.raises(ConfigError, match=r"render\.light_grid: a 2048 x 2048 light grid needs"):

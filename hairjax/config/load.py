@@ -83,6 +83,10 @@ def _resolve(raw: dict, ctx: Context, base_dir: Path, default_name: str) -> Conf
         lights = tuple(_light(x, f"lights.{i}.", ctx) for i, x in enumerate(raw["lights"]))
     cfg = Config(name=name, output=top.output, scene=s, camera=c, image=sec["image"], render=r,
                  lights=lights, shading=sec["shading"])
+    if r.shadow_rays == "auto":  # resolved here, so a config says the walk it renders with
+        walk = "grid" if all(lt.kind == "directional" for lt in lights) else "bvh"
+        r = dataclasses.replace(r, shadow_rays=walk)
+        cfg = dataclasses.replace(cfg, render=r)
     if cfg.shadow_source in DIRECTIONAL_ONLY:  # light-space grids are orthographic
         key, other = (("shadow_rays", "bvh") if r.shadows == "rays" else ("shadows", "rays"))
         for i, lt in enumerate(lights):

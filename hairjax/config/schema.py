@@ -261,7 +261,7 @@ class Config:
         r = self.render
         if r.shadows != "rays":
             return r.shadows
-        if r.shadow_rays == "auto":
+        if r.shadow_rays == "auto":  # resolved when loaded; here for a Config built in code
             return "grid" if all(lt.kind == "directional" for lt in self.lights) else "bvh"
         return r.shadow_rays
 

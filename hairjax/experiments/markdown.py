@@ -268,9 +268,10 @@ def shadow_options(res: dict, shadows: list[str]) -> str:
                             + [f"{m['phase_seconds']['transmittance']:.3g} s",
                                f"{m['transmittance_speedup']:.2f}x",
                                f"{m['rms_vs_base']:.2f}%", f"{m['flip_vs_base']:.4f}"])
-    return ("Light transmittance options (beyond the paper): the same renders with "
-            f"`render.shadows` = {', '.join(repr(x) for x in shadows[1:])} in place of "
-            f"{first!r}, phase shares of the render time (medians: reference frame 0; the cone's "
+    return ("Light transmittance options: the same renders with the experiment's `shadows` "
+            f"= {', '.join(repr(x) for x in shadows[1:])} in place of {first!r} (rays: shadow "
+            "rays, through the light grid with directional lights; grid, bvh: shadow rays "
+            "through that walk, bvh the paper's; avsm, volume: shadow maps), phase shares of the render time (medians: reference frame 0; the cone's "
             "timing runs), the transmittance time and its speedup over the first option's, and "
             "the image's error against the first option's image of the same render (the "
             "transmittance's error alone).\n\n" + _table(head, body))

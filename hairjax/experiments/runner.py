@@ -27,7 +27,13 @@ from hairjax.errors import ConfigError
 from hairjax.experiments import frame_time
 from hairjax.experiments.cache import RenderCache, environment, render_key
 from hairjax.experiments.metrics import rms_percent
-from hairjax.experiments.spec import CONE_VARIANTS, PAPER_ROWS, SCENE_DIR, Spec
+from hairjax.experiments.spec import (
+    CONE_VARIANTS,
+    PAPER_ROWS,
+    SCENE_DIR,
+    SHADOW_OPTIONS,
+    Spec,
+)
 from hairjax.experiments.windows import Windows, sample_windows
 from hairjax.renderer import driver, tiles
 from hairjax.scene import load_hair
@@ -253,7 +259,7 @@ class Runner:
             render.update(CONE_VARIANTS[coverage])
         if obb_storage is not None:
             render["obb_storage"] = obb_storage
-        render["shadows"] = shadows or self.spec.shadows[0]
+        render.update(SHADOW_OPTIONS[shadows or self.spec.shadows[0]])
         return config_from_dict({**raw, "render": render}, self.spec.overrides,
                                 f"experiment scene {scene}")
 
@@ -285,7 +291,7 @@ class Runner:
             return self._renders[key]
         hit = self.cache.get(key)
         what = f"{scene} {bvh} {method} {rate}x{rate}" + (f" {coverage}" if coverage else "") + (
-            f" shadows={cfg.render.shadows}" if cfg.render.shadows != "rays" else "") + (
+            f" shadows={shadows}" if shadows else "") + (
             f" #{frame}" if frame else "")
         if hit is not None:
             meta = hit["meta"]

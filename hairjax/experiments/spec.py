@@ -43,6 +43,11 @@ __all__ = ["PRESETS", "SCENE_DIR", "TABLES", "Spec", "load_spec", "scene_names",
 # cone variants (``coverage``) -> their render settings
 CONE_VARIANTS = {"rays5": {"coverage": "rays5"}, "analytic": {"coverage": "analytic"},
                  "mask": {"coverage": "analytic", "composite": "mask"}}
+# light-transmittance options (``shadows``) -> their render settings
+SHADOW_OPTIONS = {"rays": {"shadows": "rays"},
+                  "grid": {"shadows": "rays", "shadow_rays": "grid"},
+                  "bvh": {"shadows": "rays", "shadow_rays": "bvh"},
+                  "avsm": {"shadows": "avsm"}, "volume": {"shadows": "volume"}}
 TABLES = ("table2", "table3", "table4", "table5", "table6")
 PRESETS = ("ci", "cpu", "paper")
 SCENE_DIR = Path(__file__).resolve().parents[2] / "configs" / "scenes"
@@ -141,11 +146,14 @@ class Spec:
                                    "composite); the first makes the table's columns, each other "
                                    "adds rows with its own rules (table2/3) and error-vs-time "
                                    "points")
-    shadows: tuple[str, ...] = _f(("rays",), _list_of(_member(("rays", "avsm", "volume")),
-                                                    "\"rays\" / \"avsm\" / \"volume\""),
-                                  "light transmittance: table4 shows each option's phase shares "
-                                  "side by side (the first is the paper's shadow rays); the other "
-                                  "tables use the first")
+    shadows: tuple[str, ...] = _f(("rays",), _list_of(_member(SHADOW_OPTIONS),
+                                                    "\"rays\" / \"grid\" / \"bvh\" / "
+                                                    "\"avsm\" / \"volume\""),
+                                  "light transmittance: rays (shadow rays, the walk "
+                                  "render.shadow_rays picks: the light grid for directional "
+                                  "lights), grid or bvh (shadow rays through that walk), avsm or "
+                                  "volume (a shadow map); table4 shows each option's phase shares "
+                                  "side by side; the other tables use the first")
     reference_rate: int = _f(16, integer(1, 32), "stochastic reference rate N (NxN; paper 16)")
     repeats: int = _f(10, integer(1, 1000), "reference frames (seeds seed..seed+repeats-1): time "
                       "averaged, variation = standard deviation, seed-to-seed RMS")
