@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hairjax import runtime
+from hairjax.cluster import command as cluster_command
 from hairjax.errors import ConfigError, HairjaxError
 
 __all__ = ["COMMANDS", "Command", "main"]
@@ -212,6 +213,7 @@ def _configure_render(p: argparse.ArgumentParser) -> None:
                    help="override a config key (repeatable), e.g. render.rate=4")
     p.add_argument("--out", help="output folder (default: the config's `output`)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    cluster_command.add_argument(p, "the render's tiles")
 
 
 def _run_render(args: argparse.Namespace) -> int:
@@ -219,8 +221,15 @@ def _run_render(args: argparse.Namespace) -> int:
     from hairjax.renderer.driver import render
     from hairjax.renderer.output import write_outputs
 
-    result = render(config, progress=not args.quiet)
-    meta = {**result.meta(), "config": config.to_dict()}
+    extra = {}
+    with cluster_command.session(args) as cluster:
+        if cluster is None:
+            result = render(config, progress=not args.quiet)
+        else:
+            from hairjax.cluster.tiles import render_tiles
+
+            result, extra = render_tiles(config, cluster, progress=not args.quiet)
+    meta = {**result.meta(), **extra, "config": config.to_dict()}
     out = Path(args.out or config.output)
     paths = write_outputs(out, config.name, result.image, meta, result.channels())
     t = result.timings
@@ -261,6 +270,7 @@ def _configure_experiment(p: argparse.ArgumentParser) -> None:
     p.add_argument("--figures-dir", metavar="DIR",
                    help="where the figures go (default: RESULTS/figures)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    cluster_command.add_argument(p, "the renders that miss the cache")
 
 
 def _run_experiment(args: argparse.Namespace) -> int:
@@ -269,15 +279,20 @@ def _run_experiment(args: argparse.Namespace) -> int:
     if not args.configs and not args.figures_only:
         raise ConfigError("experiment: give at least one CONFIG (or --figures-only)")
     out = Path(args.out) if args.out else default_out_dir(args.preset)
-    for config in [] if args.figures_only else args.configs:
-        command = f"hairjax experiment {config} --preset {args.preset}" + "".join(
-            f" {flag} {v}" for flag, v in (("--out", args.out), ("--cache", args.cache)) if v
-        ) + (" --rerender" if args.rerender else "")
-        res = run_experiment(config, args.preset, out, cache_dir=args.cache,
-                             rerender=args.rerender, progress=not args.quiet, command=command)
-        c = res["counts"]
-        print(f"{res['table']} ({args.preset}): {c['rendered']} rendered, {c['cached']} cached, "
-              f"{res['wall_seconds']:.0f} s -> {res['files']['md']}")
+    from hairjax.cluster.experiments import executor
+
+    with cluster_command.session(args) as cluster:
+        for config in [] if args.figures_only else args.configs:
+            command = f"hairjax experiment {config} --preset {args.preset}" + "".join(
+                f" {flag} {v}" for flag, v in (("--out", args.out), ("--cache", args.cache),
+                                               ("--cluster", args.cluster)) if v
+            ) + (" --rerender" if args.rerender else "")
+            res = run_experiment(config, args.preset, out, cache_dir=args.cache,
+                                 rerender=args.rerender, progress=not args.quiet,
+                                 command=command, execute=executor(cluster))
+            c = res["counts"]
+            print(f"{res['table']} ({args.preset}): {c['rendered']} rendered, {c['cached']} "
+                  f"cached, {res['wall_seconds']:.0f} s -> {res['files']['md']}")
     if args.figures or args.figures_only:
         from hairjax.experiments.figures import make_figures
 

@@ -24,7 +24,7 @@ LAYERS = {
     "traverse": 4,
     "camera": 5, "renderer": 5,
     "experiments": 6, "bench": 6, "peer": 6,
-    "runtime": 7, "cli": 7,
+    "runtime": 7, "cluster": 7, "cli": 7,
 }
 
 

@@ -3,7 +3,7 @@
 The key is a SHA-256 of everything a render's pixels and times depend on: the full resolved
 render config (scene, camera, image, render settings, lights, shading), the frame index, the
 content of the ``.hair`` file when there is one, a fingerprint of the renderer's source (every
-``hairjax/**/*.py`` but the experiment, benchmark and CLI code, and for a ray render also but
+``hairjax/**/*.py`` but the experiment, cluster, benchmark and CLI code, and for a ray render also but
 the cone-only modules, so a changed tracer never reuses an old image while a cone-tracer edit keeps the
 expensive references) and the jax backend and device kind (a GPU time never stands in for a CPU one). A re-run
 therefore reuses a reference (or any other render) exactly when it would have rendered the same
@@ -28,7 +28,7 @@ from hairjax.renderer.result import RenderResult
 __all__ = ["RenderCache", "code_fingerprint", "default_cache_dir", "environment", "render_key"]
 
 _PACKAGE = Path(__file__).resolve().parents[1]
-_NOT_RENDERER = ("experiments", "bench", "cli.py")
+_NOT_RENDERER = ("experiments", "bench", "cli.py", "cluster")
 # Modules only the cone tracer runs: an edit to them leaves ray renders (the references) valid.
 CONE_ONLY = ("renderer/conetrace.py", "traverse/cone.py", "geometry/cone.py",
              "geometry/coverage.py")
@@ -37,7 +37,7 @@ CONE_ONLY = ("renderer/conetrace.py", "traverse/cone.py", "geometry/cone.py",
 @functools.lru_cache(maxsize=4)
 def code_fingerprint(method: str = "cone") -> str:
     """Hash of the renderer source a ``method`` render runs: every hairjax/**/*.py but the
-    experiment, benchmark and CLI code and, for "ray", the cone-only modules (``CONE_ONLY``)."""
+    experiment, cluster, benchmark and CLI code and, for "ray", the cone-only modules (``CONE_ONLY``)."""
     h = hashlib.sha256()
     for p in sorted(_PACKAGE.rglob("*.py")):
         rel = p.relative_to(_PACKAGE).as_posix()
@@ -71,9 +71,10 @@ def environment() -> dict:
             "python": platform.python_version()}
 
 
-def render_key(cfg, frame: int, pixels=None) -> str:
+def render_key(cfg, frame: int, pixels=None, env: dict | None = None) -> str:
     """The cache key of rendering ``cfg`` (a resolved Config) as repeat number ``frame``;
-    ``pixels``: a JSON-able description of the pixel subset rendered (the window sample)."""
+    ``pixels``: a JSON-able description of the pixel subset rendered (the window sample);
+    ``env``: the ``environment()`` of the process that renders it (default this one's)."""
     d = cfg.to_dict()
     d.pop("name", None)
     d.pop("output", None)
@@ -82,7 +83,7 @@ def render_key(cfg, frame: int, pixels=None) -> str:
     d["render"].pop("tile_samples", None)
     if cfg.scene.file is not None:
         d["scene"]["file_sha256"] = file_digest(cfg.scene.path())
-    env = environment()
+    env = env or environment()
     payload = {"config": d, "frame": frame, "code": code_fingerprint(cfg.render.method),
                "backend": env["backend"], "device": env["device"]}
     if pixels is not None:  # absent for whole images: their keys stay as they were

@@ -15,7 +15,7 @@ from hairjax.experiments.spec import load_spec
 from hairjax.experiments.tables import equivalence_rule, run_table
 from hairjax.renderer.output import to_json_data
 
-__all__ = ["default_out_dir", "run_experiment"]
+__all__ = ["default_out_dir", "run_experiment", "serial"]
 
 PAPER_TABLES = {
     "table2": {"cone": paper.CONE, "equivalent_rate": paper.EQUIVALENT_RATE},
@@ -47,18 +47,24 @@ def default_out_dir(preset: str) -> Path:
     return Path("experiments") / "results" / preset
 
 
+def serial(spec, cache, *, progress=False, log=None) -> tuple[Runner, dict]:
+    """The table's renders, one after the other in this process: (runner, table)."""
+    run = Runner(spec, cache, progress=progress, log=log)
+    return run, run_table(run)
+
+
 def run_experiment(config, preset: str = "cpu", out=None, *, cache_dir=None, rerender=False,
-                   progress=False, log=None, command=None) -> dict:
+                   progress=False, log=None, command=None, execute=serial) -> dict:
     """Run one table; returns the results dict (also written to ``out/TABLE.json`` and
-    ``out/TABLE.md``; the paths are under ``"files"``)."""
+    ``out/TABLE.md``; the paths are under ``"files"``). ``execute``: how the renders are made,
+    ``serial`` or one with the same signature (``hairjax.cluster``: tasks on dask workers)."""
     t0 = time.perf_counter()
     spec = load_spec(config, preset)
     command = command or f"hairjax experiment {config} --preset {preset}" + (
         "" if out is None else f" --out {out}")
     out = Path(out) if out is not None else default_out_dir(preset)
     cache = RenderCache(cache_dir or default_cache_dir(), read=not rerender)
-    run = Runner(spec, cache, progress=progress, log=log)
-    table = run_table(run)
+    run, table = execute(spec, cache, progress=progress, log=log)
     scenes = []
     for name in spec.scenes:
         info = dict(run.scene_info(name))
@@ -94,6 +100,8 @@ def run_experiment(config, preset: str = "cpu", out=None, *, cache_dir=None, rer
         "cache_dir": str(cache.root),
         "paper": PAPER_TABLES[spec.table],
     }
+    if (where := run.execution()) is not None:
+        res["cluster"] = where
     res["notes"] = _notes(res)
     out.mkdir(parents=True, exist_ok=True)
     stem = spec.table
@@ -114,6 +122,8 @@ def _notes(res: dict) -> list[str]:
     notes.append(f"{c['rendered']} renders made, {c['cached']} taken from the cache "
                  f"({res['cache_dir']}), {c['prepared']} BVH builds; wall "
                  f"{res['wall_seconds']:.0f} s.")
+    if res.get("cluster"):
+        notes.append(res["cluster"]["summary"])
     over = [r for r in res["renders"] if r["status"].get("fragment_overflow_samples")]
     if over:
         worst = max(over, key=lambda r: r["status"]["fragment_overflow_samples"])

@@ -65,6 +65,8 @@ def header(res: dict) -> str:
              f"{res.get('code_ray', res['code'])}). Times exclude jit compilation; cone times "
              f"are medians of {spec['timing_repeats']} timing run(s), min-max beside them. Paper: "
              f"{paper.SETTINGS['gpu']}, 1024x1024.")
+    if res.get("cluster"):  # the renders' times were measured on the workers, not here
+        intro += " " + res["cluster"]["summary"]
     ref = (f"stochastic {spec['reference_rate']}x{spec['reference_rate']}, "
            f"{spec['repeats']} frame(s)")
     lines = [f"# {title}", "", intro, "",

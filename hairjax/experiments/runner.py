@@ -115,6 +115,7 @@ class Runner:
         self._top_tiles: dict[tuple[str, str], int] = {}  # tile_samples' top-rate tile
         self.counts = {"rendered": 0, "cached": 0, "prepared": 0}
         self.render_seconds = 0.0  # wall time of the renders made (compile included)
+        self.key_environment: dict | None = None  # the device the cache keys name (request)
         self.windows: Windows | None = None if not spec.windows else sample_windows(
             spec.width, spec.height, spec.windows, spec.window, spec.window_margin, spec.seed)
 
@@ -257,18 +258,11 @@ class Runner:
         """Repeat ``frame`` of a render: rays use seed ``spec.seed + frame``; cones are not
         jittered, so their repeats differ only in time. ``shadows``: the light transmittance
         (default the spec's first)."""
-        seed = self.spec.seed + frame if method == "ray" else self.spec.seed
-        coverage = coverage or (self.spec.coverage[0] if method == "cone" else None)
-        cfg = self.config(scene, bvh, method, rate, coverage, seed, shadows=shadows)
+        cfg, key, what = self.request(scene, bvh, method, rate, coverage, frame, shadows)
         wins = self.windows
-        key = render_key(cfg, frame, None if wins is None else {
-            **wins.describe(), "origins": wins.origins.tolist()})
         if key in self._renders and self._renders[key].image is not None:
             return self._renders[key]
         hit = self.cache.get(key)
-        what = f"{scene} {bvh} {method} {rate}x{rate}" + (f" {coverage}" if coverage else "") + (
-            f" shadows={cfg.render.shadows}" if cfg.render.shadows != "rays" else "") + (
-            f" #{frame}" if frame else "")
         if hit is not None:
             meta = hit["meta"]
             self.counts["cached"] += 1
@@ -295,6 +289,26 @@ class Runner:
         info["strands"], info["segments"] = r.strands, int(r.bvh_stats["leaves"])
         self._renders[key] = r
         return r
+
+    def request(self, scene, bvh, method, rate, coverage=None, frame=0, shadows=None):
+        """(config, cache key, label) of the render ``render`` would make for these arguments.
+        The key's device is ``key_environment`` (default this process's, ``environment()``):
+        a runner whose renders run elsewhere names the device they run on."""
+        seed = self.spec.seed + frame if method == "ray" else self.spec.seed
+        coverage = coverage or (self.spec.coverage[0] if method == "cone" else None)
+        cfg = self.config(scene, bvh, method, rate, coverage, seed, shadows=shadows)
+        wins = self.windows
+        key = render_key(cfg, frame, None if wins is None else {
+            **wins.describe(), "origins": wins.origins.tolist()}, env=self.key_environment)
+        what = f"{scene} {bvh} {method} {rate}x{rate}" + (f" {coverage}" if coverage else "") + (
+            f" shadows={cfg.render.shadows}" if cfg.render.shadows != "rays" else "") + (
+            f" #{frame}" if frame else "")
+        return cfg, key, what
+
+    def execution(self) -> dict | None:
+        """Where the renders ran, when not in this process (``hairjax.cluster``): recorded
+        as the results' ``cluster`` and stated in the markdown's header."""
+        return None
 
     def _record(self, key, cfg, meta, cached, exr, arrays) -> Render:
         rr = cfg.render
