@@ -60,6 +60,7 @@ class WorkerInfo:
     devices: int
     cpus: int
     jax: str
+    code: str  # the renderer source it runs (``cache.code_fingerprint``): must be this one's
 
     def kind(self) -> tuple[str, str]:
         return self.backend, self.device
@@ -128,8 +129,9 @@ def _dask():
     return distributed
 
 
-def open_session(text: str, *, wait_s: float = WORKER_WAIT_S) -> Session:
-    """Start or join the cluster ``text`` names and describe its workers."""
+def open_session(text: str, *, wait_s: float = WORKER_WAIT_S, min_workers: int = 1) -> Session:
+    """Start or join the cluster ``text`` names and describe its workers: local:N's N, or at
+    least ``min_workers`` of a scheduler's, within ``wait_s`` seconds."""
     address = parse_address(text)
     distributed = _dask()
     from hairjax.cluster import worker
@@ -153,7 +155,7 @@ def open_session(text: str, *, wait_s: float = WORKER_WAIT_S) -> Session:
         what = "cannot start a LocalCluster" if address.local else "cannot reach the scheduler"
         raise ClusterError(f"--cluster {text}: {what} ({_first_line(e)})") from None
     try:
-        client.wait_for_workers(max(address.workers, 1), timeout=wait_s)
+        client.wait_for_workers(address.workers or min_workers, timeout=wait_s)
         infos = client.run(worker.describe)
     except (OSError, TimeoutError) as e:
         client.close()
@@ -162,6 +164,16 @@ def open_session(text: str, *, wait_s: float = WORKER_WAIT_S) -> Session:
         raise ClusterError(f"--cluster {text}: no worker joined within {wait_s:g} s "
                            f"({_first_line(e)})") from None
     workers = tuple(infos[a] for a in sorted(infos))
+    from hairjax.experiments.cache import code_fingerprint
+
+    other = [w for w in workers if w.code != code_fingerprint("cone")]
+    if other:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+        raise ClusterError(f"--cluster {text}: worker {other[0].address} runs another hairjax "
+                           f"source (hash {other[0].code}, here {code_fingerprint('cone')}): "
+                           "its images would not be this renderer's")
     kinds = sorted({w.kind() for w in workers})
     if len(kinds) > 1:
         client.close()

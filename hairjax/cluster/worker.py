@@ -44,12 +44,15 @@ def describe(dask_worker=None) -> WorkerInfo:
     _setup()
     import jax
 
+    from hairjax.experiments.cache import code_fingerprint
+
     dev = jax.devices()[0]
     address = dask_worker.address if dask_worker is not None else _address()
     return WorkerInfo(address=address, host=socket.gethostname(), pid=os.getpid(),
                       backend=jax.default_backend(),
                       device=getattr(dev, "device_kind", str(dev)), devices=len(jax.devices()),
-                      cpus=os.cpu_count() or 1, jax=jax.__version__)
+                      cpus=os.cpu_count() or 1, jax=jax.__version__,
+                      code=code_fingerprint("cone"))
 
 
 def _address() -> str:

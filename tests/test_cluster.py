@@ -1,0 +1,250 @@
+"""--cluster: experiment renders and one render's tiles as dask tasks give the serial results.
+
+A LocalCluster of 2 workers runs a ci table (same images, bit for bit, and the same table but
+for times); ``hairjax render --cluster local:2`` writes the serial EXR; a real ``dask
+scheduler`` and two ``dask worker`` processes render a frame, survive a worker killed in the
+middle of a task, and let an interrupted experiment resume with only the missing renders; an
+unreachable scheduler is one error line. Every worker runs one XLA device (HAIRJAX_DEVICES=1,
+as this test process has), so the workers load what the serial renders compiled from the
+persistent XLA cache. Only 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("distributed")
+
+from hairjax import cli
+from hairjax.cluster import session as cluster_session
+from hairjax.config import load_config
+
+ROOT = Path(__file__).resolve().parents[1]
+TABLE2 = ROOT / "configs" / "experiments" / "table2.toml"
+TINY = """name = "tiny"
+[scene]
+procedural = "straight"
+scale = 0.02
+[image]
+width = 32
+height = 32
+[render]
+method = "cone"
+rate = 2
+"""
+TIME_WORDS = ("seconds", "speedup", "percent", "times", "equal_error")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _untimed(v):
+    """``v`` without the entries that hold times (or quantities made of times)."""
+    if isinstance(v, dict):
+        return {k: _untimed(x) for k, x in v.items() if not any(w in k for w in TIME_WORDS)}
+    if isinstance(v, list):
+        return [_untimed(x) for x in v]
+    return v
+
+
+@pytest.fixture(autouse=True)
+def one_device(monkeypatch):
+    monkeypatch.setenv("HAIRJAX_DEVICES", "1")
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """The tiny config and its serial render's EXR bytes."""
+    root = tmp_path_factory.mktemp("tiny")
+    cfg = root / "tiny.toml"
+    cfg.write_text(TINY)
+    assert cli.main(["render", str(cfg), "--out", str(root / "serial"), "--quiet"]) == 0
+    return {"config": cfg, "exr": (root / "serial" / "tiny.exr").read_bytes(), "root": root}
+
+
+def _cli(capsys, *argv) -> tuple[int, str, str]:
+    code = cli.main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_unreachable_scheduler_is_one_line_and_exit_2(capsys, tiny):
+    port = _free_port()  # closed again: nothing listens there
+    t0 = time.perf_counter()
+    code, out, err = _cli(capsys, "render", tiny["config"], "--cluster",
+                          f"tcp://127.0.0.1:{port}", "--out", tiny["root"] / "never")
+    assert time.perf_counter() - t0 < 4 * cluster_session.CONNECT_TIMEOUT_S
+    assert code == 2 and out == "" and err.count("\n") == 1, err
+    assert err.startswith(f"hairjax: error: --cluster tcp://127.0.0.1:{port}: cannot reach the "
+                          "scheduler"), err
+    assert not (tiny["root"] / "never").exists()
+    code, _, err = _cli(capsys, "render", tiny["config"], "--cluster", "local:0")
+    assert code == 2 and err.startswith("hairjax: error: --cluster local:0: must be local:N")
+
+
+def test_without_dask_the_error_names_the_extra(capsys, monkeypatch, tiny):
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import fails as if not installed
+    code, _, err = _cli(capsys, "render", tiny["config"], "--cluster", "local:2")
+    assert code == 2 and err.count("\n") == 1 and '".[cluster]"' in err, err
+
+
+def test_render_on_local_cluster_is_the_serial_exr(capsys, tiny):
+    out = tiny["root"] / "local"
+    code, _, err = _cli(capsys, "render", tiny["config"], "--cluster", "local:2", "--out", out,
+                        "--quiet")
+    assert code == 0, err
+    assert (out / "tiny.exr").read_bytes() == tiny["exr"]
+    meta = json.loads((out / "tiny.json").read_text())
+    tasks = meta["cluster"]["tasks"]
+    assert sum(t["pixels"] for t in tasks) == 32 * 32 and len({t["worker"] for t in tasks}) >= 1
+    assert meta["cluster"]["shares_cores"] and len(meta["cluster"]["workers"]) == 2
+    assert meta["timings"]["total"] == pytest.approx(sum(t["seconds"] for t in tasks))
+
+
+def test_ci_table_on_local_cluster_matches_the_serial_run(capsys, tmp_path):
+    runs = {}
+    for name, extra in (("serial", []), ("cluster", ["--cluster", "local:2"])):
+        code, _, err = _cli(capsys, "experiment", TABLE2, "--preset", "ci", "--out",
+                            tmp_path / name, "--cache", tmp_path / f"cache-{name}", "--quiet",
+                            *extra)
+        assert code == 0, err
+        runs[name] = (json.loads((tmp_path / name / "table2.json").read_text()),
+                      (tmp_path / name / "table2.md").read_text())
+    (serial, _), (clus, md) = runs["serial"], runs["cluster"]
+    keys = [r["key"] for r in serial["renders"]]
+    assert keys == [r["key"] for r in clus["renders"]] and len(keys) == 6
+    for a, b in zip(serial["renders"], clus["renders"]):
+        assert Path(a["exr"]).read_bytes() == Path(b["exr"]).read_bytes(), a["key"]
+        assert not b["cached"]
+    assert _untimed(serial["rows"]) == _untimed(clus["rows"])
+    assert _untimed(serial["points"]) == _untimed(clus["points"])
+    assert clus["counts"]["rendered"] == 6 and clus["counts"]["cached"] == 0
+    assert "share this machine's" in md.split("| quantity")[0]  # said in the header
+    stored = json.loads(Path(clus["renders"][0]["exr"]).with_suffix(".json").read_text())
+    assert stored["environment"]["worker"].startswith("tcp://127.0.0.1:")
+    assert stored["environment"]["host"] and stored["environment"]["device"] == "cpu"
+
+
+@pytest.fixture(scope="module")
+def scheduler():
+    """A ``dask scheduler`` and two ``dask worker`` processes (no nanny: a killed worker stays
+    dead), on 127.0.0.1; (address, worker processes). Stopped at the end, whatever happens."""
+    dask = shutil.which("dask")
+    if dask is None:
+        pytest.skip("no dask command")
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get(
+        "PYTHONPATH", "")]), "HAIRJAX_DEVICES": "1"}
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                               "--no-dashboard"], env=env, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)]
+    try:
+        for _ in range(2):
+            procs.append(subprocess.Popen(
+                [dask, "worker", address, "--nthreads", "1", "--no-nanny", "--host",
+                 "127.0.0.1", "--no-dashboard", "--death-timeout", "60"], env=env,
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        yield address, procs[1:]
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def _session(address):
+    return cluster_session.open_session(address, wait_s=60, min_workers=2)
+
+
+def test_render_through_a_real_scheduler_and_workers(capsys, tiny, scheduler):
+    address, procs = scheduler
+    out = tiny["root"] / "tcp"
+    code, _, err = _cli(capsys, "render", tiny["config"], "--cluster", address, "--out", out,
+                        "--quiet")
+    assert code == 0, err
+    assert (out / "tiny.exr").read_bytes() == tiny["exr"]
+    meta = json.loads((out / "tiny.json").read_text())
+    pids = {t["pid"] for t in meta["cluster"]["tasks"]}
+    assert pids <= {p.pid for p in procs} and not meta["cluster"]["shares_cores"]
+
+
+def test_an_interrupted_experiment_resumes_with_only_what_is_missing(tmp_path, scheduler,
+                                                                     monkeypatch):
+    from hairjax.cluster import experiments
+    from hairjax.experiments.experiment import run_experiment
+
+    address, _ = scheduler
+    cache = tmp_path / "cache"
+    real_put, stored = experiments.SessionCache.put, []
+
+    def dies_after_two(self, key, result, meta):  # the client is killed after two renders
+        if len(stored) == 2:
+            raise KeyboardInterrupt
+        stored.append(key)
+        return real_put(self, key, result, meta)
+
+    with _session(address) as session:
+        monkeypatch.setattr(experiments.SessionCache, "put", dies_after_two)
+        with pytest.raises(KeyboardInterrupt):
+            run_experiment(TABLE2, "ci", tmp_path / "out", cache_dir=cache,
+                           execute=experiments.executor(session))
+        monkeypatch.setattr(experiments.SessionCache, "put", real_put)
+        assert len(stored) == 2 and not list(cache.glob(".*"))  # no temporary left behind
+        res = run_experiment(TABLE2, "ci", tmp_path / "out", cache_dir=cache,
+                             execute=experiments.executor(session))
+    assert res["counts"]["cached"] == 2 and res["counts"]["rendered"] == 4
+    assert {r["key"] for r in res["renders"] if r["cached"]} == set(stored)
+
+
+def test_a_worker_killed_mid_task_costs_only_that_task(tiny, scheduler):
+    from hairjax.cluster.tiles import render_tiles
+
+    address, _ = scheduler
+    cfg = load_config(tiny["config"], ["image.width=48", "image.height=48"])
+    with _session(address) as session:
+        pid_of = {w.address: w.pid for w in session.workers}
+        box = {}
+        run = threading.Thread(target=lambda: box.update(
+            out=render_tiles(cfg, session, tasks=6)), daemon=True)
+        run.start()
+        # wait for the first task (it runs alone: the others follow it) to be processing
+        deadline = time.monotonic() + 60
+        busy = {}
+        while time.monotonic() < deadline and not busy:
+            busy = {w: ks for w, ks in session.client.processing().items() if ks}
+            time.sleep(0.02)
+        assert busy, "no task started"
+        victim, keys = next(iter(busy.items()))
+        os.kill(pid_of[victim], signal.SIGKILL)
+        run.join(timeout=120)
+        assert not run.is_alive() and "out" in box
+    result, extra = box["out"]
+    killed = {k.split("-")[1] for k in keys}  # hairjax-tileN-N: the tasks in flight on it
+    tasks = extra["cluster"]["tasks"]
+    assert len(tasks) == 6 and sum(t["pixels"] for t in tasks) == 48 * 48
+    by_tile = {f"tile{i}": t for i, t in enumerate(sorted(tasks, key=lambda t: t["first_pixel"]))}
+    assert all(by_tile[k]["pid"] != pid_of[victim] for k in killed)
+    from hairjax.renderer import driver
+
+    serial = driver.render(cfg)  # here, on this process's one device
+    for name in ("image", "alpha", "tests"):
+        assert np.array_equal(getattr(result, name), getattr(serial, name)), name
