@@ -30,6 +30,7 @@ pytest.importorskip("distributed")
 from hairjax import cli
 from hairjax.cluster import session as cluster_session
 from hairjax.config import load_config
+from hairjax.experiments.cache import read_channels
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLE2 = ROOT / "configs" / "experiments" / "table2.toml"
@@ -62,9 +63,12 @@ def _untimed(v):
     return v
 
 
-@pytest.fixture(autouse=True)
-def one_device(monkeypatch):
-    monkeypatch.setenv("HAIRJAX_DEVICES", "1")
+@pytest.fixture(scope="module", autouse=True)
+def one_device():
+    """Workers started from here (they inherit the environment) make one XLA device each."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("HAIRJAX_DEVICES", "1")
+        yield
 
 
 @pytest.fixture(scope="module")
@@ -116,21 +120,27 @@ def test_render_on_local_cluster_is_the_serial_exr(capsys, tiny):
     assert meta["timings"]["total"] == pytest.approx(sum(t["seconds"] for t in tasks))
 
 
-def test_ci_table_on_local_cluster_matches_the_serial_run(capsys, tmp_path):
-    runs = {}
-    for name, extra in (("serial", []), ("cluster", ["--cluster", "local:2"])):
-        code, _, err = _cli(capsys, "experiment", TABLE2, "--preset", "ci", "--out",
-                            tmp_path / name, "--cache", tmp_path / f"cache-{name}", "--quiet",
-                            *extra)
-        assert code == 0, err
-        runs[name] = (json.loads((tmp_path / name / "table2.json").read_text()),
-                      (tmp_path / name / "table2.md").read_text())
-    (serial, _), (clus, md) = runs["serial"], runs["cluster"]
+@pytest.fixture(scope="module")
+def local():
+    """A LocalCluster of 2 worker processes, opened as ``--cluster local:2`` opens it."""
+    with cluster_session.open_session("local:2") as session:
+        yield session
+
+
+def test_ci_table_on_local_cluster_matches_the_serial_run(tmp_path, local):
+    from hairjax.cluster.experiments import executor
+    from hairjax.experiments.experiment import run_experiment
+
+    runs = {name: run_experiment(TABLE2, "ci", tmp_path / name, cache_dir=tmp_path / name,
+                                 execute=executor(session))
+            for name, session in (("serial", None), ("cluster", local))}
+    serial, clus = runs["serial"], runs["cluster"]
+    md = Path(clus["files"]["md"]).read_text()
     keys = [r["key"] for r in serial["renders"]]
     assert keys == [r["key"] for r in clus["renders"]] and len(keys) == 6
     for a, b in zip(serial["renders"], clus["renders"]):
         assert Path(a["exr"]).read_bytes() == Path(b["exr"]).read_bytes(), a["key"]
-        assert not b["cached"]
+        assert not b["cached"] and a["exr"] != b["exr"]
     assert _untimed(serial["rows"]) == _untimed(clus["rows"])
     assert _untimed(serial["points"]) == _untimed(clus["points"])
     assert clus["counts"]["rendered"] == 6 and clus["counts"]["cached"] == 0
@@ -138,6 +148,32 @@ def test_ci_table_on_local_cluster_matches_the_serial_run(capsys, tmp_path):
     stored = json.loads(Path(clus["renders"][0]["exr"]).with_suffix(".json").read_text())
     assert stored["environment"]["worker"].startswith("tcp://127.0.0.1:")
     assert stored["environment"]["host"] and stored["environment"]["device"] == "cpu"
+
+
+def test_an_interrupted_experiment_resumes_with_only_what_is_missing(tmp_path, local,
+                                                                     monkeypatch):
+    from hairjax.cluster import experiments
+    from hairjax.experiments.experiment import run_experiment
+
+    cache = tmp_path / "cache"
+    real_put, stored = experiments.SessionCache.put, []
+
+    def dies_after_two(self, key, result, meta):  # the client is killed after two renders
+        if len(stored) == 2:
+            raise KeyboardInterrupt
+        stored.append(key)
+        return real_put(self, key, result, meta)
+
+    monkeypatch.setattr(experiments.SessionCache, "put", dies_after_two)
+    with pytest.raises(KeyboardInterrupt):
+        run_experiment(TABLE2, "ci", tmp_path / "out", cache_dir=cache,
+                       execute=experiments.executor(local))
+    monkeypatch.setattr(experiments.SessionCache, "put", real_put)
+    assert len(stored) == 2 and not list(cache.glob(".*"))  # no temporary left behind
+    res = run_experiment(TABLE2, "ci", tmp_path / "out", cache_dir=cache,
+                         execute=experiments.executor(local))
+    assert res["counts"]["cached"] == 2 and res["counts"]["rendered"] == 4
+    assert {r["key"] for r in res["renders"] if r["cached"]} == set(stored)
 
 
 @pytest.fixture(scope="module")
@@ -187,44 +223,16 @@ def test_render_through_a_real_scheduler_and_workers(capsys, tiny, scheduler):
     assert pids <= {p.pid for p in procs} and not meta["cluster"]["shares_cores"]
 
 
-def test_an_interrupted_experiment_resumes_with_only_what_is_missing(tmp_path, scheduler,
-                                                                     monkeypatch):
-    from hairjax.cluster import experiments
-    from hairjax.experiments.experiment import run_experiment
-
-    address, _ = scheduler
-    cache = tmp_path / "cache"
-    real_put, stored = experiments.SessionCache.put, []
-
-    def dies_after_two(self, key, result, meta):  # the client is killed after two renders
-        if len(stored) == 2:
-            raise KeyboardInterrupt
-        stored.append(key)
-        return real_put(self, key, result, meta)
-
-    with _session(address) as session:
-        monkeypatch.setattr(experiments.SessionCache, "put", dies_after_two)
-        with pytest.raises(KeyboardInterrupt):
-            run_experiment(TABLE2, "ci", tmp_path / "out", cache_dir=cache,
-                           execute=experiments.executor(session))
-        monkeypatch.setattr(experiments.SessionCache, "put", real_put)
-        assert len(stored) == 2 and not list(cache.glob(".*"))  # no temporary left behind
-        res = run_experiment(TABLE2, "ci", tmp_path / "out", cache_dir=cache,
-                             execute=experiments.executor(session))
-    assert res["counts"]["cached"] == 2 and res["counts"]["rendered"] == 4
-    assert {r["key"] for r in res["renders"] if r["cached"]} == set(stored)
-
-
 def test_a_worker_killed_mid_task_costs_only_that_task(tiny, scheduler):
     from hairjax.cluster.tiles import render_tiles
 
     address, _ = scheduler
-    cfg = load_config(tiny["config"], ["image.width=48", "image.height=48"])
+    cfg = load_config(tiny["config"])
     with _session(address) as session:
         pid_of = {w.address: w.pid for w in session.workers}
         box = {}
         run = threading.Thread(target=lambda: box.update(
-            out=render_tiles(cfg, session, tasks=6)), daemon=True)
+            out=render_tiles(cfg, session)), daemon=True)
         run.start()
         # wait for the first task (it runs alone: the others follow it) to be processing
         deadline = time.monotonic() + 60
@@ -240,11 +248,9 @@ def test_a_worker_killed_mid_task_costs_only_that_task(tiny, scheduler):
     result, extra = box["out"]
     killed = {k.split("-")[1] for k in keys}  # hairjax-tileN-N: the tasks in flight on it
     tasks = extra["cluster"]["tasks"]
-    assert len(tasks) == 6 and sum(t["pixels"] for t in tasks) == 48 * 48
+    assert len(tasks) == 8 and sum(t["pixels"] for t in tasks) == 32 * 32
     by_tile = {f"tile{i}": t for i, t in enumerate(sorted(tasks, key=lambda t: t["first_pixel"]))}
     assert all(by_tile[k]["pid"] != pid_of[victim] for k in killed)
-    from hairjax.renderer import driver
-
-    serial = driver.render(cfg)  # here, on this process's one device
+    serial = read_channels(tiny["root"] / "serial" / "tiny.exr")
     for name in ("image", "alpha", "tests"):
-        assert np.array_equal(getattr(result, name), getattr(serial, name)), name
+        assert np.array_equal(getattr(result, name), serial[name]), name

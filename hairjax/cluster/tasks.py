@@ -11,17 +11,13 @@ __all__ = ["run_tasks"]
 
 
 def run_tasks(session: Session, tasks: Sequence[RenderTask], done: Callable[[Outcome], None],
-              *, progress: bool = False, desc: str = "tasks", first_alone: bool = False
-              ) -> None:
+              *, progress: bool = False, desc: str = "tasks") -> None:
     """Run ``tasks`` on the session's workers; ``done(outcome)`` for each as it arrives (in
     this process, so the render cache is written by one writer). A task whose worker dies is
     rescheduled by dask on another worker (up to the scheduler's ``allowed-failures``); one
     that raises is retried ``RETRIES`` times, then its error ends the run. Futures still
     pending when this returns early (an error, Ctrl-C) are cancelled: what finished before
-    is already in the cache, so a re-run renders only the rest. ``first_alone``: run the first
-    task before submitting the others, for tasks that all compile the same passes: the other
-    workers then load them from the persistent XLA cache (when they share its folder)
-    instead of all compiling them at once."""
+    is already in the cache, so a re-run renders only the rest."""
     from distributed import as_completed
     from distributed.scheduler import KilledWorker
     from tqdm import tqdm
@@ -35,14 +31,10 @@ def run_tasks(session: Session, tasks: Sequence[RenderTask], done: Callable[[Out
             raise ClusterError(f"--cluster {session.address.text}: a task killed every worker "
                                f"that ran it ({e})") from None
 
-    submit = lambda i, t: client.submit(render_task, t, key=f"hairjax-{t.key}-{i}",
-                                        pure=False, retries=RETRIES)
-    futures = [submit(0, tasks[0])] if first_alone and tasks else []
+    futures = [client.submit(render_task, t, key=f"hairjax-{t.key}-{i}", pure=False,
+                             retries=RETRIES) for i, t in enumerate(tasks)]
     bar = tqdm(total=len(tasks), desc=desc, unit="task", disable=not progress)
     try:
-        if futures:
-            result(futures[0])  # its outcome is taken below with the others'
-        futures += [submit(i, t) for i, t in enumerate(tasks) if i >= len(futures)]
         for fut in as_completed(futures):
             done(result(fut))
             bar.update(1)

@@ -52,7 +52,7 @@ def render_tiles(cfg, session: Session, *, progress=False, tasks: int | None = N
         image[ids], alpha[ids], tests[ids] = r.image, r.alpha, r.tests
         outcomes.append(o)
 
-    run_tasks(session, work, done, progress=progress, first_alone=True,
+    run_tasks(session, work, done, progress=progress,
               desc=f"{cfg.name} {cfg.render.method} {cfg.render.rate}x{cfg.render.rate}")
     rs = [o.result for o in outcomes]
     add = lambda get: sum(get(r) for r in rs)
