@@ -11,6 +11,7 @@ persistent XLA cache. Only 127.0.0.1.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -105,6 +106,22 @@ def test_without_dask_the_error_names_the_extra(capsys, monkeypatch, tiny):
     monkeypatch.setitem(sys.modules, "distributed", None)  # import fails as if not installed
     code, _, err = _cli(capsys, "render", tiny["config"], "--cluster", "local:2")
     assert code == 2 and err.count("\n") == 1 and '".[cluster]"' in err, err
+
+
+def test_workers_of_two_device_kinds_or_another_source_are_refused():
+    cpu = cluster_session.WorkerInfo("tcp://127.0.0.1:1", "a", 1, "cpu", "cpu", 1, 2, "0", "c")
+    gpu = dataclasses.replace(cpu, address="tcp://127.0.0.1:2", backend="gpu", device="H100")
+    cluster_session.check_workers("local:2", (cpu, cpu), "c")
+    with pytest.raises(cluster_session.ClusterError, match=r"\(cpu \(cpu\), H100 \(gpu\)\): times"):
+        cluster_session.check_workers("local:2", (cpu, gpu), "c")
+    with pytest.raises(cluster_session.ClusterError, match="another hairjax source"):
+        cluster_session.check_workers("local:2", (cpu,), "d")
+    session = cluster_session.Session(cluster_session.parse_address("tcp://127.0.0.1:9"),
+                                      None, None, (cpu,))
+    session.check_kind(cpu)  # a result from a worker that joined later, of another kind:
+    with pytest.raises(cluster_session.ClusterError, match="one device kind per run"):
+        session.check_kind(gpu)
+    assert session.key_environment() == {"backend": "cpu", "device": "cpu"}
 
 
 def test_render_on_local_cluster_is_the_serial_exr(capsys, tiny):

@@ -16,7 +16,8 @@ from typing import Self
 
 from hairjax.errors import HairjaxError
 
-__all__ = ["Address", "ClusterError", "Session", "WorkerInfo", "open_session", "parse_address"]
+__all__ = ["Address", "ClusterError", "Session", "WorkerInfo", "check_workers", "open_session",
+           "parse_address"]
 
 CONNECT_TIMEOUT_S = 5  # an unreachable scheduler fails this fast, not after dask's 30 s
 WORKER_WAIT_S = 120  # how long a scheduler may have no worker before the run gives up
@@ -166,24 +167,30 @@ def open_session(text: str, *, wait_s: float = WORKER_WAIT_S, min_workers: int =
     workers = tuple(infos[a] for a in sorted(infos))
     from hairjax.experiments.cache import code_fingerprint
 
-    other = [w for w in workers if w.code != code_fingerprint("cone")]
-    if other:
+    try:
+        check_workers(text, workers, code_fingerprint("cone"))
+    except ClusterError:
         client.close()
         if cluster is not None:
             cluster.close()
-        raise ClusterError(f"--cluster {text}: worker {other[0].address} runs another hairjax "
-                           f"source (hash {other[0].code}, here {code_fingerprint('cone')}): "
-                           "its images would not be this renderer's")
-    kinds = sorted({w.kind() for w in workers})
-    if len(kinds) > 1:
-        client.close()
-        if cluster is not None:
-            cluster.close()
-        raise ClusterError(f"--cluster {text}: workers run on different devices ("
-                           + ", ".join(f"{d} ({b})" for b, d in kinds)
-                           + "): times of two device kinds do not compare; one kind per run")
+        raise
     return Session(address, client, cluster, workers)
 
 
 def _first_line(e: BaseException) -> str:
     return (str(e).splitlines() or [type(e).__name__])[0]
+
+
+def check_workers(text: str, workers, code: str) -> None:
+    """Refuse workers that run another renderer source than ``code`` (their images would not
+    be this renderer's) or devices of more than one kind (their times would not compare)."""
+    other = [w for w in workers if w.code != code]
+    if other:
+        raise ClusterError(f"--cluster {text}: worker {other[0].address} runs another hairjax "
+                           f"source (hash {other[0].code}, here {code}): its images would not "
+                           "be this renderer's")
+    kinds = sorted({w.kind() for w in workers})
+    if len(kinds) > 1:
+        raise ClusterError(f"--cluster {text}: workers run on different devices ("
+                           + ", ".join(f"{d} ({b})" for b, d in kinds)
+                           + "): times of two device kinds do not compare; one kind per run")
