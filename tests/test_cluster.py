@@ -112,7 +112,8 @@ def test_workers_of_two_device_kinds_or_another_source_are_refused():
     cpu = cluster_session.WorkerInfo("tcp://127.0.0.1:1", "a", 1, "cpu", "cpu", 1, 2, "0", "c")
     gpu = dataclasses.replace(cpu, address="tcp://127.0.0.1:2", backend="gpu", device="H100")
     cluster_session.check_workers("local:2", (cpu, cpu), "c")
-    with pytest.raises(cluster_session.ClusterError, match=r"\(cpu \(cpu\), H100 \(gpu\)\): times"):
+    with pytest.raises(cluster_session.ClusterError,
+                       match=r"\(cpu \(cpu\), H100 \(gpu\)\): times"):
         cluster_session.check_workers("local:2", (cpu, gpu), "c")
     with pytest.raises(cluster_session.ClusterError, match="another hairjax source"):
         cluster_session.check_workers("local:2", (cpu,), "d")
@@ -165,6 +166,14 @@ def test_ci_table_on_local_cluster_matches_the_serial_run(tmp_path, local):
     stored = json.loads(Path(clus["renders"][0]["exr"]).with_suffix(".json").read_text())
     assert stored["environment"]["worker"].startswith("tcp://127.0.0.1:")
     assert stored["environment"]["host"] and stored["environment"]["device"] == "cpu"
+    # the estimate plans the same renders the cluster made, and prices them from a results
+    # folder's times
+    from hairjax.cluster.estimate import per_sample_seconds, planned_renders
+
+    assert set(planned_renders("ci", ("table2",))) == set(keys)
+    prices = per_sample_seconds(tmp_path / "cluster")
+    assert set(prices) == {("straight", "ray"), ("straight", "cone")}
+    assert all(s > 0 for rates in prices.values() for s in rates.values())
 
 
 def test_an_interrupted_experiment_resumes_with_only_what_is_missing(tmp_path, local,
