@@ -31,7 +31,6 @@ pytest.importorskip("distributed")
 from hairjax import cli
 from hairjax.cluster import session as cluster_session
 from hairjax.config import load_config
-from hairjax.experiments.cache import read_channels
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLE2 = ROOT / "configs" / "experiments" / "table2.toml"
@@ -162,7 +161,7 @@ def test_ci_table_on_local_cluster_matches_the_serial_run(tmp_path, local):
     assert _untimed(serial["rows"]) == _untimed(clus["rows"])
     assert _untimed(serial["points"]) == _untimed(clus["points"])
     assert clus["counts"]["rendered"] == 6 and clus["counts"]["cached"] == 0
-    assert "share this machine's" in md.split("| quantity")[0]  # said in the header
+    assert f"share its {os.cpu_count()} CPU cores" in md.split("| quantity")[0]  # the header
     stored = json.loads(Path(clus["renders"][0]["exr"]).with_suffix(".json").read_text())
     assert stored["environment"]["worker"].startswith("tcp://127.0.0.1:")
     assert stored["environment"]["host"] and stored["environment"]["device"] == "cpu"
@@ -246,21 +245,24 @@ def test_render_through_a_real_scheduler_and_workers(capsys, tiny, scheduler):
     assert (out / "tiny.exr").read_bytes() == tiny["exr"]
     meta = json.loads((out / "tiny.json").read_text())
     pids = {t["pid"] for t in meta["cluster"]["tasks"]}
-    assert pids <= {p.pid for p in procs} and not meta["cluster"]["shares_cores"]
+    assert pids <= {p.pid for p in procs} and meta["cluster"]["shares_cores"]  # one host
 
 
 def test_a_worker_killed_mid_task_costs_only_that_task(tiny, scheduler):
     from hairjax.cluster.tiles import render_tiles
+    from hairjax.renderer import driver
 
     address, _ = scheduler
-    cfg = load_config(tiny["config"])
+    # another seed: the same shapes (compiled already), but a scene the workers have not
+    # prepared, so that each worker's first task takes seconds (its BVH build) and the kill
+    # lands in the middle of one
+    cfg = load_config(tiny["config"], ["scene.seed=1"])
     with _session(address) as session:
         pid_of = {w.address: w.pid for w in session.workers}
         box = {}
         run = threading.Thread(target=lambda: box.update(
             out=render_tiles(cfg, session)), daemon=True)
         run.start()
-        # wait for the first task (it runs alone: the others follow it) to be processing
         deadline = time.monotonic() + 60
         busy = {}
         while time.monotonic() < deadline and not busy:
@@ -271,12 +273,17 @@ def test_a_worker_killed_mid_task_costs_only_that_task(tiny, scheduler):
         os.kill(pid_of[victim], signal.SIGKILL)
         run.join(timeout=120)
         assert not run.is_alive() and "out" in box
+        story = session.client.run_on_scheduler(
+            lambda dask_scheduler: [tuple(r[:3]) for r in dask_scheduler.story(*keys)])
+    # the scheduler took a task back from the dead worker (it was processing, not finished)
+    interrupted = {k for k, start, finish in story if start == "processing"
+                   and finish in ("released", "waiting", "no-worker")}
+    assert interrupted, story
     result, extra = box["out"]
-    killed = {k.split("-")[1] for k in keys}  # hairjax-tileN-N: the tasks in flight on it
     tasks = extra["cluster"]["tasks"]
     assert len(tasks) == 8 and sum(t["pixels"] for t in tasks) == 32 * 32
     by_tile = {f"tile{i}": t for i, t in enumerate(sorted(tasks, key=lambda t: t["first_pixel"]))}
-    assert all(by_tile[k]["pid"] != pid_of[victim] for k in killed)
-    serial = read_channels(tiny["root"] / "serial" / "tiny.exr")
+    assert all(by_tile[k.split("-")[1]]["pid"] != pid_of[victim] for k in interrupted)
+    serial = driver.render(cfg)  # here, on this process's one device
     for name in ("image", "alpha", "tests"):
-        assert np.array_equal(getattr(result, name), serial[name]), name
+        assert np.array_equal(getattr(result, name), getattr(serial, name)), name

@@ -9,7 +9,6 @@ table never mixes times of two device kinds.
 
 from __future__ import annotations
 
-import os
 import re
 from dataclasses import dataclass
 from typing import Self
@@ -90,7 +89,11 @@ class Session:
                                f"{self.workers[0].device}: one device kind per run")
 
     def shares_cores(self) -> bool:
-        return self.cluster is not None and self.workers[0].backend == "cpu"
+        """Whether CPU workers share a machine's cores (a LocalCluster, or several workers
+        of a scheduler on one host): renders that run side by side slow each other."""
+        hosts = [w.host for w in self.workers]
+        return self.workers[0].backend == "cpu" and (
+            self.cluster is not None or len(set(hosts)) < len(hosts))
 
     def summary(self) -> str:
         w = self.workers
@@ -99,9 +102,9 @@ class Session:
                 f"{w[0].backend}, {w[0].device}, {w[0].devices} device(s) each; host(s) "
                 f"{', '.join(hosts)}); each render's time is measured on its worker.")
         if self.shares_cores():
-            text += (f" The {len(w)} local workers share this machine's {os.cpu_count()} CPU "
-                     "cores, so renders that ran side by side slowed each other: compare these "
-                     "times with care.")
+            text += (f" Workers on one host share its {w[0].cpus} CPU cores ({len(w)} workers "
+                     f"on {len(hosts)} host(s)), so renders that ran side by side slowed each "
+                     "other: compare these times with care.")
         return text
 
     def describe(self) -> dict:
