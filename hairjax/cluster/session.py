@@ -158,21 +158,18 @@ def open_session(text: str, *, wait_s: float = WORKER_WAIT_S, min_workers: int =
             cluster.close()
         what = "cannot start a LocalCluster" if address.local else "cannot reach the scheduler"
         raise ClusterError(f"--cluster {text}: {what} ({_first_line(e)})") from None
-    try:
-        client.wait_for_workers(address.workers or min_workers, timeout=wait_s)
-        infos = client.run(worker.describe)
-    except (OSError, TimeoutError) as e:
-        client.close()
-        if cluster is not None:
-            cluster.close()
-        raise ClusterError(f"--cluster {text}: no worker joined within {wait_s:g} s "
-                           f"({_first_line(e)})") from None
-    workers = tuple(infos[a] for a in sorted(infos))
     from hairjax.experiments.cache import code_fingerprint
 
     try:
+        try:
+            client.wait_for_workers(address.workers or min_workers, timeout=wait_s)
+            infos = client.run(worker.describe)
+        except (OSError, TimeoutError) as e:
+            raise ClusterError(f"--cluster {text}: no worker joined within {wait_s:g} s "
+                               f"({_first_line(e)})") from None
+        workers = tuple(infos[a] for a in sorted(infos))
         check_workers(text, workers, code_fingerprint("cone"))
-    except ClusterError:
+    except BaseException:  # refused or interrupted: stop what this call started
         client.close()
         if cluster is not None:
             cluster.close()
