@@ -25,7 +25,7 @@ LAYERS = {
     "camera": 5, "shadows": 5,
     "renderer": 6,
     "experiments": 7, "bench": 7, "peer": 7,
-    "runtime": 8, "cli": 8, "api": 8,
+    "runtime": 8, "cluster": 8, "cli": 8, "api": 8,
     "__init__": 9,  # the public names, each loaded on first use
 }
 

@@ -77,6 +77,8 @@ def header(res: dict) -> str:
              f"{res.get('code_ray', res['code'])}). {times_basis(spec)} Cone times "
              f"are medians of {spec['timing_repeats']} timing run(s), min-max beside them. Paper: "
              f"{paper.SETTINGS['gpu']}, 1024x1024.")
+    if res.get("cluster"):  # the renders' times were measured on the workers, not here
+        intro += " " + res["cluster"]["summary"]
     ref = (f"stochastic {spec['reference_rate']}x{spec['reference_rate']}, "
            f"{spec['repeats']} frame(s)")
     if spec["table"] in ("table5", "table6") and res["rows"]:  # they compare BVHs, not images

@@ -138,6 +138,7 @@ class Runner:
         self._top_tiles: dict[tuple[str, str], int] = {}  # tile_samples' top-rate tile
         self.counts = {"rendered": 0, "cached": 0, "prepared": 0}
         self.render_seconds = 0.0  # wall time of the renders made (compile included)
+        self.key_environment: dict | None = None  # the device the cache keys name (request)
         self.windows: Windows | None = None if not spec.windows else sample_windows(
             spec.width, spec.height, spec.windows, spec.window, spec.window_margin, spec.seed)
 
@@ -280,19 +281,11 @@ class Runner:
         """Repeat ``frame`` of a render: rays use seed ``spec.seed + frame``; cones are not
         jittered, so their repeats differ only in time. ``shadows``: the light transmittance
         (default the spec's first)."""
-        seed = self.spec.seed + frame if method == "ray" else self.spec.seed
-        coverage = coverage or (self.spec.coverage[0] if method == "cone" else None)
-        cfg = self.config(scene, bvh, method, rate, coverage, seed, shadows=shadows)
+        cfg, key, what = self.request(scene, bvh, method, rate, coverage, frame, shadows)
         wins = self.windows
-        key = render_key(cfg, frame, None if wins is None else {
-            **wins.describe(), "origins": wins.origins.tolist(),
-            "frame_samples": self.spec.frame_samples, "frame_block": frame_time.BLOCK})
         if key in self._renders and self._renders[key].image is not None:
             return self._renders[key]
         hit = self.cache.get(key)
-        what = f"{scene} {bvh} {method} {rate}x{rate}" + (f" {coverage}" if coverage else "") + (
-            f" shadows={shadows}" if shadows else "") + (
-            f" #{frame}" if frame else "")
         if hit is not None:
             meta = hit["meta"]
             self.counts["cached"] += 1
@@ -310,8 +303,7 @@ class Runner:
             extra = {}
             if wins is not None and self.spec.frame_samples:
                 extra["frame_time"] = self.frame_time(cfg, self.prepared(scene, bvh),
-                                                      warm_up=method == "ray" and frame == 0
-                                                      and rate == self.spec.reference_rate)
+                                                      self.warms_up(method, rate, frame))
             self.render_seconds += time.perf_counter() - t0
             self.counts["rendered"] += 1
             meta = result.meta()
@@ -325,19 +317,37 @@ class Runner:
         self._renders[key] = r
         return r
 
+    def request(self, scene, bvh, method, rate, coverage=None, frame=0, shadows=None):
+        """(config, cache key, label) of the render ``render`` would make for these arguments.
+        The key's device is ``key_environment`` (default this process's, ``environment()``):
+        a runner whose renders run elsewhere names the device they run on."""
+        seed = self.spec.seed + frame if method == "ray" else self.spec.seed
+        coverage = coverage or (self.spec.coverage[0] if method == "cone" else None)
+        cfg = self.config(scene, bvh, method, rate, coverage, seed, shadows=shadows)
+        wins = self.windows
+        key = render_key(cfg, frame, None if wins is None else {
+            **wins.describe(), "origins": wins.origins.tolist(),
+            "frame_samples": self.spec.frame_samples, "frame_block": frame_time.BLOCK},
+            env=self.key_environment)
+        what = f"{scene} {bvh} {method} {rate}x{rate}" + (f" {coverage}" if coverage else "") + (
+            f" shadows={shadows}" if shadows else "") + (
+            f" #{frame}" if frame else "")
+        return cfg, key, what
+
+    def execution(self) -> dict | None:
+        """Where the renders ran, when not in this process (``hairjax.cluster``): recorded
+        as the results' ``cluster`` and stated in the markdown's header."""
+        return None
+
     def frame_time(self, cfg, scene, warm_up=False) -> dict:
-        """The whole frame's times of ``cfg`` (``frame_time.FrameTime.to_dict``): a render of
-        the strided sample (``spec.frame_samples``), scaled. It runs in the window render's
-        tiles (shared ones compile nothing new); its samples fill them, so padding is at most
-        the last tile's. ``warm_up``: one discarded render first (the reference's frame 0 would
-        otherwise be the first run after compiling, and slower than the frames after it)."""
-        w, h = cfg.image.width, cfg.image.height
-        ids = frame_time.sample_pixels(w, h, cfg.render.rate,
-                                       min_samples=self.spec.frame_samples)
-        if warm_up:
-            driver.render(cfg, scene, pixels=ids)
-        res = driver.render(cfg, scene, pixels=ids, progress=self.progress)
-        return frame_time.estimate(res.timings, res.shadows, len(ids), w * h).to_dict()
+        """The whole frame's times of ``cfg`` (``timed_frame`` with ``spec.frame_samples``)."""
+        return timed_frame(cfg, scene, self.spec.frame_samples, warm_up=warm_up,
+                           progress=self.progress)
+
+    def warms_up(self, method, rate, frame) -> bool:
+        """Whether a render's frame time starts with a discarded render: the reference's frame
+        0 (its first run after compiling would be slower than the frames after it)."""
+        return method == "ray" and frame == 0 and rate == self.spec.reference_rate
 
     def _record(self, key, cfg, meta, cached, exr, arrays) -> Render:
         rr = cfg.render
@@ -379,6 +389,19 @@ class Runner:
 
     def records(self) -> list[dict]:
         return [r.record() for r in self._renders.values()]
+
+
+def timed_frame(cfg, scene, frame_samples: int, *, warm_up=False, progress=False) -> dict:
+    """The whole frame's times of ``cfg`` (``frame_time.FrameTime.to_dict``): a render of the
+    frame's strided sample holding at least ``frame_samples`` samples, scaled. It runs in the
+    config's tiles (shared ones compile nothing new); its samples fill them, so padding is at
+    most the last tile's. ``warm_up``: one discarded render first."""
+    w, h = cfg.image.width, cfg.image.height
+    ids = frame_time.sample_pixels(w, h, cfg.render.rate, min_samples=frame_samples)
+    if warm_up:
+        driver.render(cfg, scene, pixels=ids)
+    res = driver.render(cfg, scene, pixels=ids, progress=progress)
+    return frame_time.estimate(res.timings, res.shadows, len(ids), w * h).to_dict()
 
 
 def cone_variant(render) -> str:
