@@ -155,14 +155,17 @@ def test_ci_table_on_local_cluster_matches_the_serial_run(tmp_path, local):
     md = Path(clus["files"]["md"]).read_text()
     keys = [r["key"] for r in serial["renders"]]
     assert keys == [r["key"] for r in clus["renders"]] and len(keys) == 6
+    exr = {name: lambda rec, name=name: tmp_path / name / rec["exr"] for name in runs}
     for a, b in zip(serial["renders"], clus["renders"]):
-        assert Path(a["exr"]).read_bytes() == Path(b["exr"]).read_bytes(), a["key"]
-        assert not b["cached"] and a["exr"] != b["exr"]
+        assert exr["serial"](a).read_bytes() == exr["cluster"](b).read_bytes(), a["key"]
+        assert not b["cached"]
+        assert b["frame_time"] and b["frame_time"]["sample_pixels"] == \
+            a["frame_time"]["sample_pixels"]  # timed on the worker, on the same sample
     assert _untimed(serial["rows"]) == _untimed(clus["rows"])
     assert _untimed(serial["points"]) == _untimed(clus["points"])
     assert clus["counts"]["rendered"] == 6 and clus["counts"]["cached"] == 0
     assert f"share its {os.cpu_count()} CPU cores" in md.split("| quantity")[0]  # the header
-    stored = json.loads(Path(clus["renders"][0]["exr"]).with_suffix(".json").read_text())
+    stored = json.loads(exr["cluster"](clus["renders"][0]).with_suffix(".json").read_text())
     assert stored["environment"]["worker"].startswith("tcp://127.0.0.1:")
     assert stored["environment"]["host"] and stored["environment"]["device"] == "cpu"
     # the estimate plans the same renders the cluster made, and prices them from a results

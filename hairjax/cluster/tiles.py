@@ -66,7 +66,9 @@ def render_tiles(cfg, session: Session, *, progress=False, tasks: int | None = N
     status = Status(**{f: add(lambda r, f=f: getattr(r.status, f))
                        for f in ("fragment_overflow_samples", "culled_beyond_k_samples",
                                  "samples")})
-    volume = {k: add(lambda r, k=k: r.shadow_volume[k]) for k in rs[0].shadow_volume}
+    # every task builds the transmittance source for its own pixels: the builds add up
+    shadows = {**rs[0].shadows, **{k: add(lambda r, k=k: r.shadows[k])
+                                   for k in ("compile", "build")}}
     result = RenderResult(
         image=image.reshape(height, width, 3), alpha=alpha.reshape(height, width),
         tests=tests.reshape(height, width, 2), timings=times,
@@ -76,7 +78,7 @@ def render_tiles(cfg, session: Session, *, progress=False, tasks: int | None = N
         rays_per_second=samples / max(times["trace"], 1e-9),
         total_rays_per_second=(samples + shadow["shadow_rays"])
         / max(times["trace"] + times["transmittance"], 1e-9),
-        tiles=add(lambda r: r.tiles), shadow_volume=volume,
+        tiles=add(lambda r: r.tiles), shadows=shadows,
         devices=sum({o.worker.address: o.worker.devices for o in outcomes}.values()),
         tile_pixels=max(r.tile_pixels for r in rs), tile_samples=max(r.tile_samples for r in rs),
         bvh=rs[0].bvh, strands=rs[0].strands)

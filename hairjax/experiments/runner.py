@@ -356,7 +356,7 @@ class Runner:
                       frame=int(meta.get("frame", 0)), timings=meta["timings"],
                       counters=meta["counters"], status=meta["status"], bvh_stats=meta["bvh"],
                       strands=int(meta["strands"]), cached=cached,
-                      exr=Path(exr).relative_to(self.cache.root).as_posix(),
+                      exr=Path(exr).relative_to(self.cache.root).as_posix() if exr else "",
                       frame_time=meta.get("frame_time"), config=meta.get("config"),
                       image=np.asarray(arrays["image"]), alpha=np.asarray(arrays["alpha"]),
                       tests=np.asarray(arrays["tests"]))
