@@ -59,7 +59,7 @@ def test_the_benchmark_row_compares_the_estimate_with_the_whole_frame(monkeypatc
     class Fake:
         def __init__(self, total, build):
             self.timings = {"trace": total - build, "transmittance": build, "shading": 0.0,
-                            "total": total}
+                            "total": total, "cpu": 2 * (total - build)}
             self.shadows = {"kind": "grid", "build": build}
 
     def render(c, scene, pixels=None):
@@ -71,7 +71,8 @@ def test_the_benchmark_row_compares_the_estimate_with_the_whole_frame(monkeypatc
     assert seen == [1024, None]  # the sample (32x32 of 64x64 at 1x1), then the whole frame
     assert row["estimate"]["seconds"] == pytest.approx(0.1 + 1.0 * 4)
     assert row["ratio"] == pytest.approx(4.1 / 4.2) and row["within"]
+    assert row["cpu_ratio"] == pytest.approx(2.0 * 4 / 8.2)  # CPU seconds: no build term
     assert row["coverage"] == "analytic" and row["shadows"] == "grid"
     md = bench.markdown({"command": "c", "commit": "x", "date": "d", "devices": 2,
                          "scene": "s", "block": 4, "min_samples": 1024, "rows": [row]})
-    assert "| j | 64x64 | grid | 1,024 |" in md and "| yes |" in md
+    assert "| j | 64x64 | grid | 1,024 |" in md and "| yes | 0.976 |" in md

@@ -68,10 +68,15 @@ def run_job(name, cfg, scene, *, min_samples, block, log):
            "coverage": cfg.render.coverage if cfg.render.method == "cone" else None,
            "shadows": whole.shadows["kind"], "estimate": est.to_dict(),
            "whole_seconds": got, "whole_timings": whole.timings,
-           "ratio": est.seconds / max(got, 1e-12)}
+           "ratio": est.seconds / max(got, 1e-12),
+           # the passes' process CPU seconds (the build is outside them), scaled the same way:
+           # on a shared machine they move much less with the other load than wall time
+           "cpu_ratio": float(sample.timings["cpu"]) * w * h / len(ids)
+           / max(float(whole.timings["cpu"]), 1e-12)}
     row["within"] = abs(row["ratio"] - 1.0) <= BAND
     log(f"# {name}: sample {len(ids):,} px {est.sample_seconds:.2f} s -> estimate "
-        f"{est.seconds:.2f} s, whole frame {got:.2f} s, ratio {row['ratio']:.3f}")
+        f"{est.seconds:.2f} s, whole frame {got:.2f} s, ratio {row['ratio']:.3f} (CPU seconds "
+        f"{row['cpu_ratio']:.3f})")
     return row
 
 
@@ -88,15 +93,16 @@ def markdown(result) -> str:
          "hairjax.bench.frame_time`."),
         "",
         ("| job | frame | shadows | sample pixels | sample s | per-frame s | estimate s | "
-         "whole frame s | estimate / whole | within +-15% |"),
-        "|---|---:|---|---:|---:|---:|---:|---:|---:|---|",
+         "whole frame s | estimate / whole | within +-15% | CPU seconds: estimate / whole |"),
+        "|---|---:|---|---:|---:|---:|---:|---:|---:|---|---:|",
     ]
     for r in result["rows"]:
         e = r["estimate"]
         lines.append(f"| {r['job']} | {r['size']}x{r['size']} | {r['shadows']} | "
                      f"{e['sample_pixels']:,} | {e['sample_seconds']:.2f} | "
                      f"{e['per_frame']:.2f} | {e['seconds']:.1f} | {r['whole_seconds']:.1f} | "
-                     f"{r['ratio']:.3f} | {'yes' if r['within'] else '**no**'} |")
+                     f"{r['ratio']:.3f} | {'yes' if r['within'] else '**no**'} | "
+                     f"{r['cpu_ratio']:.3f} |")
     return "\n".join(lines) + "\n"
 
 

@@ -194,7 +194,7 @@ class Runner:
             window["windows"] = self.windows.describe()
         raw["scene"] = {k: v for k, v in cfg.to_dict()["scene"].items() if v is not None}
         info = {"scene": scene, "source": source, "paper_row": PAPER_ROWS.get(scene),
-                "file": cfg.scene.file and str(cfg.scene.path()),
+                "file": cfg.scene.file,  # as the config names it (a data-folder path)
                 "procedural": cfg.scene.procedural, "scale": cfg.scene.scale,
                 "note": note, "window": window}
         self._bases[scene] = (raw, info)
