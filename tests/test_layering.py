@@ -23,7 +23,7 @@ LAYERS = {
     "fragments": 3,
     "traverse": 4,
     "camera": 5, "renderer": 5,
-    "experiments": 6, "bench": 6, "peer": 6,
+    "experiments": 6, "bench": 6, "peer": 6, "diff": 6,
     "runtime": 7, "cli": 7,
 }
 

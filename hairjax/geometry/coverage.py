@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -147,6 +148,7 @@ def _asin_area(x):
     return x * jnp.sqrt(jnp.maximum((1.0 - x) * (1.0 + x), 0.0)) + jnp.arcsin(x)
 
 
+@jax.custom_jvp
 def _corner_area(a, b):
     """Area of the unit disc where x > a and y > b (a, b in [-1, 1]), branch-free.
 
@@ -172,6 +174,25 @@ def _corner_area(a, b):
     return jnp.where(
         ma & mb, math.pi - ta - tb + pp, jnp.where(ma, tb - pp, jnp.where(mb, ta - pp, pp))
     )
+
+
+@_corner_area.defjvp
+def _corner_area_jvp(primals, tangents):
+    """The derivative of the corner area is minus the chord it loses: dA/da = -(length of the
+    line x = a inside the disc above y = b), and likewise in b.
+
+    Why not autodiff of the primal: it runs sqrt at 0 and arcsin at +-1 wherever an edge lies
+    outside the disc (where the clip to [-1, 1] puts it), so 0 x inf = NaN reached most
+    gradients. The chord is bounded (<= 2) and exactly 0 there. The primal is the unchanged
+    function, so forward values keep their bits.
+    """
+    a, b = primals
+    da, db = tangents
+    ha = jnp.sqrt(jnp.maximum((1.0 - a) * (1.0 + a), 0.0))
+    hb = jnp.sqrt(jnp.maximum((1.0 - b) * (1.0 + b), 0.0))
+    chord_a = jnp.maximum(ha - jnp.maximum(b, -ha), 0.0)  # x = a, y in (max(b, -ha), ha)
+    chord_b = jnp.maximum(hb - jnp.maximum(a, -hb), 0.0)
+    return _corner_area(a, b), -chord_a * da - chord_b * db
 
 
 def disc_rect_fraction(u0, u1, v0, v1, radius):

@@ -1,0 +1,109 @@
+"""``differentiable(config)``: the cone-traced image of a config as a function of ``Params``.
+
+    f, params = differentiable(config)
+    image = f(params)                      # [H, W, 3]
+    g = jax.grad(lambda p: jnp.mean((f(p) - target) ** 2))(params)
+    f = f.retrace(params)                  # re-record visibility at new parameters
+
+The forward walk runs once, in ``differentiable`` (and again in ``retrace``); ``f`` is the pure
+function of ``diff.image`` with that record bound.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
+from hairjax.diff.image import render_image
+from hairjax.diff.params import Constants, Params, constants_of, initial_params
+from hairjax.diff.record import Record, record
+from hairjax.errors import ConfigError
+from hairjax.hair import segments_of
+from hairjax.renderer.passes import Lights
+from hairjax.renderer.prepare import build_tree, prepare
+from hairjax.scene import load_hair
+from hairjax.traverse.cone import strand_ends
+from hairjax.traverse.prims import Prims
+
+
+def gradient_config(cfg):
+    """``cfg`` as the gradient path renders it: the cone method with analytic coverage (the
+    5-ray estimate is piecewise constant: its gradient is 0), chord shading points (spiral
+    points jump from one ray's hit to another's) and AT's composite (the mask's occlusion
+    gradient is 0). ConfigError for what it cannot render."""
+    r = cfg.render
+    if r.method != "cone":
+        raise ConfigError(f"render.method = {r.method!r}: the gradient path needs \"cone\"")
+    if r.shadows != "rays":
+        raise ConfigError(f"render.shadows = {r.shadows!r}: the gradient path records shadow "
+                          "rays' transmittance (\"rays\")")
+    r = dataclasses.replace(r, coverage="analytic", cone_points="chord", composite="at",
+                            shadow_rays="bvh")
+    return dataclasses.replace(cfg, render=r)
+
+
+class Differentiable:
+    """The image as a function of ``Params``, the forward walk's ``Record`` bound.
+
+    ``checkpoint`` (default True): ``render_image``'s rematerialisation of each fragment.
+    """
+
+    def __init__(self, cfg, hair, segments, consts: Constants, rec: Record, camera,
+                 checkpoint=True):
+        self.cfg, self.hair, self.segments = cfg, hair, segments
+        self.consts, self.record, self.camera = consts, rec, camera
+        self.checkpoint = checkpoint
+
+    def __call__(self, params: Params):
+        return render_image(params, self.consts, self.record, checkpoint=self.checkpoint)
+
+    def retrace(self, params: Params) -> Differentiable:
+        """A new function whose record is the forward walk at ``params``: the geometry,
+        radius and lights they hold (the BVH rebuilt), their shadow rays cast anew."""
+        seg, prims, lights = scene_at(self.cfg, self.segments, self.consts, params)
+        tree, _ = build_tree(seg, self.cfg.render.bvh, self.cfg.render.trbvh_rounds,
+                             self.cfg.render.obb_factor, eye=self.camera.position,
+                             obb_storage=self.cfg.render.obb_storage, prims=prims)
+        rec = record(self.cfg, tree, prims, self.camera, lights)
+        return Differentiable(self.cfg, self.hair, self.segments, self.consts, rec, self.camera,
+                              self.checkpoint)
+
+
+def scene_at(cfg, segments, consts: Constants, params: Params):
+    """(Segments, Prims, Lights) of the forward walk at ``params`` (float32, as renders)."""
+    pts = np.asarray(params.points, np.float64)
+    i0, i1 = np.asarray(consts.i0), np.asarray(consts.i1)
+    radius = (float(params.radius_factor) * np.asarray(consts.thickness, np.float64)
+              * np.asarray(params.strand_radius, np.float64)[np.asarray(consts.strand)])
+    seg = dataclasses.replace(segments, p0=pts[i0].astype(np.float32),
+                              p1=pts[i1].astype(np.float32), radius=radius.astype(np.float32))
+    lights = Lights(jnp.asarray(consts.light_is_point),
+                    jnp.asarray(np.asarray(params.light_vec), jnp.float32),
+                    jnp.asarray(np.asarray(consts.light_color, np.float64)
+                                * np.asarray(params.light_intensity, np.float64)[:, None],
+                                jnp.float32))
+    return seg, Prims.from_segments(seg), lights
+
+
+def differentiable(cfg, dtype=jnp.float32, checkpoint=True):
+    """``(f, params)``: the image of ``cfg`` as ``f(params) -> [H, W, 3]`` and the config's own
+    ``Params`` (of ``dtype``; float64 needs ``jax_enable_x64``).
+
+    The forward walk runs here once, with the settings of ``gradient_config``; visibility (the
+    fragments each cone keeps, their order) and the shadow rays' transmittance are held fixed
+    at it until ``f.retrace(params)``.
+    """
+    cfg = gradient_config(cfg)
+    if jnp.dtype(dtype) == jnp.float64 and jnp.zeros((), dtype).dtype != jnp.float64:
+        raise ConfigError("differentiable: dtype float64 needs jax_enable_x64")
+    scene = prepare(cfg)
+    hair = load_hair(cfg.scene)
+    segments = segments_of(hair, cfg.scene.radius_factor)
+    consts = constants_of(cfg, hair, segments, np.asarray(strand_ends(scene.prims)), dtype)
+    consts = consts._replace(eye=jnp.asarray(np.asarray(scene.camera.position, np.float64),
+                                             dtype))
+    rec = record(cfg, scene.tree, scene.prims, scene.camera, scene.lights)
+    f = Differentiable(cfg, hair, segments, consts, rec, scene.camera, checkpoint)
+    return f, initial_params(cfg, hair, dtype)

@@ -1,0 +1,89 @@
+"""The cone-traced image as a pure, fixed-shape function of ``Params`` and a ``Record``.
+
+Per recorded fragment (F of them, padding included): the cone's analytic coverage f of its
+segment and the segment's chord shading points, from the parameters (``diff.coverage``); the
+Kajiya-Kay colour of each point, with the recorded shadow transmittance (``diff.shade``); the
+fragment's colour, the mean over its real points. Per sample: the exact transparency
+composite of its K kept fragments, fragment j weighed by f_j (1 - transparency) and by the
+product of the transmittances (1 - f_i) + f_i transparency of the fragments recorded in front
+of it (strictly nearer: AT's tie rule), and the background by the product of all of them times
+the recorded share of the unlisted ones. That is what adaptive transparency computes when a
+sample holds no more fragments than nodes; beyond, AT's compressed curve differs from the
+exact product a little, and the gradient path keeps the exact one. Pixels: the mean of their
+rate x rate samples.
+
+Why not the coverage mask's composite ("mask"): its visibilities are counts of sample points,
+piecewise constant in the geometry, so occlusion would get a zero gradient.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from hairjax.diff.coverage import chord_coverage, safe_normalize3
+from hairjax.diff.params import Constants, Params
+from hairjax.diff.record import Record
+from hairjax.diff.shade import kajiya_kay, towards_lights
+from hairjax.geometry.cone import Cone
+
+
+def fragment(params: Params, consts: Constants, rec: Record, i, dtype):
+    """(f, colour [3], transparency) of recorded fragment ``i``."""
+    e = rec.frag_seg[i]
+    s = jnp.minimum(rec.frag_slot[i] // rec.k, rec.dirs.shape[0] - 1)  # padding: any sample
+    a, b = params.points[consts.i0[e]], params.points[consts.i1[e]]
+    p0, p1 = (a[0], a[1], a[2]), (b[0], b[1], b[2])
+    strand = consts.strand[e]
+    r = params.radius_factor * consts.thickness[e] * params.strand_radius[strand]
+    o = tuple(consts.eye[j] for j in range(3))
+    d = rec.dirs[s].astype(dtype)
+    cone = Cone(o, (d[0], d[1], d[2]), rec.tan_half[s].astype(dtype), 0.0)
+    q = rec.point_ok.shape[1]
+    f, pts = chord_coverage(cone, p0, p1, r, consts.end0[e], consts.end1[e], q)
+    tangent, _, _ = safe_normalize3(tuple(p1[j] - p0[j] for j in range(3)))
+    base = params.color * params.strand_color[strand] * consts.seg_color[e]
+    radiance = consts.light_color * params.light_intensity[:, None]
+    view = (-d[0], -d[1], -d[2])
+
+    def point(j):
+        p = tuple(pts[c][j] for c in range(3))
+        dirs, arriving = towards_lights(consts.light_is_point, params.light_vec, radiance, p)
+        return kajiya_kay(tangent, view, base, dirs, arriving, rec.shadow[i, j].astype(dtype),
+                          params.ambient, params.diffuse, params.specular, params.shininess)
+
+    cols = jax.vmap(point)(jnp.arange(q))  # [Q, 3]
+    w = rec.point_ok[i].astype(dtype)
+    col = jnp.sum(cols * w[:, None], axis=0) / jnp.maximum(jnp.sum(w), 1.0)
+    return f, col, consts.transparency[e]
+
+
+@functools.partial(jax.jit, static_argnames=("checkpoint",))
+def render_image(params: Params, consts: Constants, rec: Record, checkpoint=True):
+    """The image [H, W, 3] (linear RGB, the dtype of ``params.color``).
+
+    ``checkpoint``: recompute each fragment's coverage and shading in the backward pass instead
+    of storing its intermediates (~100 values per shading point), which bounds the memory of
+    value-and-grad at a few arrays per fragment.
+    """
+    dtype = params.color.dtype
+    one = functools.partial(fragment, params, consts, rec, dtype=dtype)
+    if checkpoint:
+        one = jax.checkpoint(one)
+    f, col, tr = jax.vmap(one)(jnp.arange(rec.frag_seg.shape[0]))
+    s_all, k = rec.frag_t.shape
+    slots = s_all * k
+    put = lambda init, x: init.at[rec.frag_slot].set(x, mode="drop")
+    tau = put(jnp.ones((slots,), dtype), (1.0 - f) + f * tr).reshape(s_all, k)
+    weight = put(jnp.zeros((slots,), dtype), f * (1.0 - tr)).reshape(s_all, k)
+    color = put(jnp.zeros((slots, 3), dtype), col).reshape(s_all, k, 3)
+    t = rec.frag_t
+    front = t[:, :, None] < t[:, None, :]  # [S, i, j]: fragment i is in front of j
+    vis = jnp.prod(jnp.where(front, tau[:, :, None], 1.0), axis=1)  # [S, K]
+    total = jnp.prod(tau, axis=1) * rec.rest.astype(dtype)  # [S]
+    rgb = jnp.sum(color * (weight * vis)[:, :, None], axis=1) + consts.background[None, :] * \
+        total[:, None]
+    pix = rgb.reshape(rec.height * rec.width, rec.spp, 3)
+    return (jnp.sum(pix, axis=1) / rec.spp).reshape(rec.height, rec.width, 3)

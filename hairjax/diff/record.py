@@ -1,0 +1,132 @@
+"""The forward walk, recorded: which fragments every cone keeps, and the constants the
+gradient path holds fixed (shadow-ray transmittance, the share of unlisted fragments).
+
+The walk is the renderer's own trace pass (``renderer.stages.trace_fn``) and shadow-ray pass
+(``renderer.stages.transmit``), tile by tile, on the host's loop; nothing here is
+differentiated (``lax.while_loop`` has no reverse mode, and visibility is held fixed anyway).
+What comes out is compacted to the real fragments, so the gradient path has a fixed shape that
+needs no data-dependent loop (``fragments.sparse.map_where`` has one, and reverse mode cannot
+go through it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hairjax.camera import sample_cones
+from hairjax.renderer import stages
+from hairjax.renderer.fragments import Capacities
+from hairjax.renderer.tiles import sample_ids, tile_order, tile_pixels, tile_samples
+
+PAD = 1024  # fragment counts are padded to a multiple: re-traces rarely recompile
+
+
+@functools.partial(
+    jax.tree_util.register_dataclass,
+    data_fields=["frag_seg", "frag_slot", "point_ok", "shadow", "dirs", "tan_half", "frag_t",
+                 "rest"],
+    meta_fields=["height", "width", "spp", "k", "fragments"],
+)
+@dataclasses.dataclass(frozen=True)
+class Record:
+    """The kept fragments of one forward walk. S samples (pixel-major: pixel * spp + sub),
+    K fragments per sample, F real fragments padded to a multiple of ``PAD``, Q points each."""
+
+    frag_seg: jax.Array  # [F] int32 segment of each fragment (0 for padding)
+    frag_slot: jax.Array  # [F] int32 its slot sample * K + k (S * K for padding: dropped)
+    point_ok: jax.Array  # [F, Q] bool: the shading point is real (the forward's point_ok)
+    shadow: jax.Array  # [F, Q, NL] float32 shadow-ray transmittance, held fixed
+    dirs: jax.Array  # [S, 3] float32 cone axes
+    tan_half: jax.Array  # [S] float32 cone half-angle tangents
+    frag_t: jax.Array  # [S, K] float32 recorded depths: who is in front of whom (FAR empty)
+    rest: jax.Array  # [S] float32 transmittance of the fragments beyond the K kept (AT's)
+    height: int
+    width: int
+    spp: int
+    k: int
+    fragments: int  # F before padding
+
+    def changed(self, other: Record) -> float:
+        """Share of pixels whose set of (segment, slot) fragments differs from ``other``'s."""
+        def sets(rec):
+            seg = np.asarray(rec.frag_seg)[: rec.fragments]
+            slot = np.asarray(rec.frag_slot)[: rec.fragments]
+            grid = np.full((rec.height * rec.width * rec.spp * rec.k,), -1, np.int64)
+            grid[slot] = seg
+            return np.sort(grid.reshape(rec.height * rec.width, -1), axis=1)
+        return float(np.mean(np.any(sets(self) != sets(other), axis=1)))
+
+
+@functools.partial(jax.jit, static_argnames=("rate",))
+def _cones(cam, px, py, sub, rate):
+    _, axes, tan_half = sample_cones(cam, jnp.maximum(px, 0), py, sub, rate)
+    return axes, tan_half
+
+
+def record(cfg, tree, prims, cam, lights) -> Record:
+    """Run the forward walk of ``cfg`` (cone method, analytic coverage, chord points: see
+    ``api.gradient_config``) over the whole frame on ``tree`` / ``prims``, camera ``cam``,
+    ``renderer.passes.Lights`` ``lights``, and record it."""
+    r = cfg.render
+    spp = r.rate * r.rate
+    width, height = cfg.image.width, cfg.image.height
+    total = width * height
+    trace, q = stages.trace_fn(cfg, False)
+    cap = Capacities.of(cfg)
+    per_tile = tile_pixels(cfg, spp, q, 1, total=total)
+    capacity = tile_samples(cfg, per_tile, spp, q, 1)
+    k, nl = r.fragments, lights.count
+    s_all = total * spp
+    dirs = np.zeros((s_all, 3), np.float32)
+    tan_half = np.zeros((s_all,), np.float32)
+    frag_t = np.zeros((s_all, k), np.float32)
+    frag_prim = np.full((s_all, k), -1, np.int32)
+    point_ok = np.zeros((s_all, k, q), bool)
+    shadow = np.zeros((s_all, k, q, nl), np.float32)
+    rest = np.ones((s_all,), np.float32)
+    for start in range(0, total, per_tile):
+        ids, _ = tile_order(start, per_tile, total, 1)
+        pix, sub = sample_ids(ids, spp, capacity, 1)
+        px = jnp.asarray(np.where(pix >= 0, pix % width, -1), jnp.int32)
+        py = jnp.asarray(np.maximum(pix, 0) // width, jnp.int32)
+        frags = trace(tree, prims, cam, px, py, jnp.asarray(sub), jnp.int32(r.rate),
+                      jnp.int32(r.seed))
+        # every real point's transmittance (min_weight None): a hidden fragment's colour still
+        # enters the gradient of the coverage in front of it
+        trans, _ = stages.transmit(tree, prims, lights, frags, threshold=r.shadow_threshold,
+                                   lanes=cap.lanes, refill_every=cap.refill_every,
+                                   min_weight=None)
+        axes, th = _cones(cam, px, py, jnp.asarray(sub), r.rate)
+        real = pix >= 0
+        g = (pix * spp + sub)[real]  # padded pixels repeat real ones: the same values
+        dirs[g], tan_half[g] = np.asarray(axes)[real], np.asarray(th)[real]
+        frag_t[g] = np.asarray(frags.frag_t)[real]
+        frag_prim[g] = np.asarray(frags.frag_prim)[real]
+        point_ok[g] = np.asarray(frags.point_ok)[real]
+        shadow[g] = np.asarray(trans)[real]
+        # AT's total over the kept product: the unlisted fragments' share, held fixed
+        f = np.where(frag_prim[g] >= 0, np.asarray(frags.frag_coverage)[real], 0.0)
+        tau = np.asarray(jax.vmap(jax.vmap(prims.tau))(jnp.maximum(frags.frag_prim, 0)))[real]
+        kept = np.prod((1.0 - f) + f * tau, axis=1)
+        total_t = np.asarray(frags.at.trans)[real, -1]
+        rest[g] = np.where(kept > 0, np.clip(total_t / np.where(kept > 0, kept, 1.0), 0, 1), 1)
+    flat = np.flatnonzero(frag_prim.reshape(-1) >= 0)
+    n = flat.size
+    pad = max(PAD, -(-n // PAD) * PAD)
+    seg = np.zeros((pad,), np.int32)
+    slot = np.full((pad,), s_all * k, np.int32)
+    seg[:n], slot[:n] = frag_prim.reshape(-1)[flat], flat
+    ok = np.zeros((pad, q), bool)
+    sh = np.zeros((pad, q, nl), np.float32)
+    ok[:n], sh[:n] = point_ok.reshape(-1, q)[flat], shadow.reshape(-1, q, nl)[flat]
+    return Record(
+        frag_seg=jnp.asarray(seg), frag_slot=jnp.asarray(slot), point_ok=jnp.asarray(ok),
+        shadow=jnp.asarray(sh), dirs=jnp.asarray(dirs), tan_half=jnp.asarray(tan_half),
+        frag_t=jnp.asarray(frag_t), rest=jnp.asarray(rest), height=height, width=width,
+        spp=spp, k=k, fragments=n,
+    )
