@@ -9,7 +9,8 @@ product of the transmittances (1 - f_i) + f_i transparency of the fragments reco
 of it (strictly nearer: AT's tie rule), and the background by the product of all of them times
 the recorded share of the unlisted ones. That is what adaptive transparency computes when a
 sample holds no more fragments than nodes; beyond, AT's compressed curve differs from the
-exact product a little, and the gradient path keeps the exact one. Pixels: the mean of their
+exact product, and the recorded ratio of the two (``Record.vis_ratio``) is held fixed, so the
+image at the recorded parameters is the render's. Pixels: the mean of their
 rate x rate samples.
 
 Why not the coverage mask's composite ("mask"): its visibilities are counts of sample points,
@@ -77,7 +78,8 @@ def render_image(params: Params, consts: Constants, rec: Record, checkpoint=True
     slots = s_all * k
     put = lambda init, x: init.at[rec.frag_slot].set(x, mode="drop")
     tau = put(jnp.ones((slots,), dtype), (1.0 - f) + f * tr).reshape(s_all, k)
-    weight = put(jnp.zeros((slots,), dtype), f * (1.0 - tr)).reshape(s_all, k)
+    weight = put(jnp.zeros((slots,), dtype), f * (1.0 - tr) * rec.vis_ratio.astype(dtype))
+    weight = weight.reshape(s_all, k)
     color = put(jnp.zeros((slots, 3), dtype), col).reshape(s_all, k, 3)
     t = rec.frag_t
     front = t[:, :, None] < t[:, None, :]  # [S, i, j]: fragment i is in front of j

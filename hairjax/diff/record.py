@@ -28,7 +28,7 @@ PAD = 1024  # fragment counts are padded to a multiple: re-traces rarely recompi
 
 @functools.partial(
     jax.tree_util.register_dataclass,
-    data_fields=["frag_seg", "frag_slot", "point_ok", "shadow", "dirs", "tan_half", "frag_t",
+    data_fields=["frag_seg", "frag_slot", "coverage", "vis_ratio", "point_ok", "shadow", "dirs", "tan_half", "frag_t",
                  "rest"],
     meta_fields=["height", "width", "spp", "k", "fragments"],
 )
@@ -39,6 +39,11 @@ class Record:
 
     frag_seg: jax.Array  # [F] int32 segment of each fragment (0 for padding)
     frag_slot: jax.Array  # [F] int32 its slot sample * K + k (S * K for padding: dropped)
+    coverage: jax.Array  # [F] float32 the walk's coverage f (checks; the path recomputes it)
+    # [F] float32 AT's visibility in front of the fragment over the exact product of the kept
+    # fragments in front of it: 1 unless AT compressed the sample's curve (more fragments than
+    # nodes); held fixed, so that the image at the recorded parameters is the render's
+    vis_ratio: jax.Array
     point_ok: jax.Array  # [F, Q] bool: the shading point is real (the forward's point_ok)
     shadow: jax.Array  # [F, Q, NL] float32 shadow-ray transmittance, held fixed
     dirs: jax.Array  # [S, 3] float32 cone axes
@@ -89,6 +94,8 @@ def record(cfg, tree, prims, cam, lights) -> Record:
     point_ok = np.zeros((s_all, k, q), bool)
     shadow = np.zeros((s_all, k, q, nl), np.float32)
     rest = np.ones((s_all,), np.float32)
+    cover = np.zeros((s_all, k), np.float32)
+    ratio = np.ones((s_all, k), np.float32)
     for start in range(0, total, per_tile):
         ids, _ = tile_order(start, per_tile, total, 1)
         pix, sub = sample_ids(ids, spp, capacity, 1)
@@ -111,8 +118,14 @@ def record(cfg, tree, prims, cam, lights) -> Record:
         shadow[g] = np.asarray(trans)[real]
         # AT's total over the kept product: the unlisted fragments' share, held fixed
         f = np.where(frag_prim[g] >= 0, np.asarray(frags.frag_coverage)[real], 0.0)
+        cover[g] = f
         tau = np.asarray(jax.vmap(jax.vmap(prims.tau))(jnp.maximum(frags.frag_prim, 0)))[real]
-        kept = np.prod((1.0 - f) + f * tau, axis=1)
+        tau = (1.0 - f) + f * tau  # [s, K], 1 for empty slots
+        kept = np.prod(tau, axis=1)
+        t = frag_t[g]
+        exact = np.prod(np.where(t[:, :, None] < t[:, None, :], tau[:, :, None], 1.0), axis=1)
+        at_vis = np.asarray(stages.fragment_visibility(frags.at, frags.frag_t))[real]
+        ratio[g] = np.where(exact > 0, at_vis / np.where(exact > 0, exact, 1.0), 1.0)
         total_t = np.asarray(frags.at.trans)[real, -1]
         rest[g] = np.where(kept > 0, np.clip(total_t / np.where(kept > 0, kept, 1.0), 0, 1), 1)
     flat = np.flatnonzero(frag_prim.reshape(-1) >= 0)
@@ -121,11 +134,16 @@ def record(cfg, tree, prims, cam, lights) -> Record:
     seg = np.zeros((pad,), np.int32)
     slot = np.full((pad,), s_all * k, np.int32)
     seg[:n], slot[:n] = frag_prim.reshape(-1)[flat], flat
+    cov = np.zeros((pad,), np.float32)
+    cov[:n] = cover.reshape(-1)[flat]
+    vr = np.ones((pad,), np.float32)
+    vr[:n] = ratio.reshape(-1)[flat]
     ok = np.zeros((pad, q), bool)
     sh = np.zeros((pad, q, nl), np.float32)
     ok[:n], sh[:n] = point_ok.reshape(-1, q)[flat], shadow.reshape(-1, q, nl)[flat]
     return Record(
-        frag_seg=jnp.asarray(seg), frag_slot=jnp.asarray(slot), point_ok=jnp.asarray(ok),
+        frag_seg=jnp.asarray(seg), frag_slot=jnp.asarray(slot), coverage=jnp.asarray(cov), vis_ratio=jnp.asarray(vr),
+        point_ok=jnp.asarray(ok),
         shadow=jnp.asarray(sh), dirs=jnp.asarray(dirs), tan_half=jnp.asarray(tan_half),
         frag_t=jnp.asarray(frag_t), rest=jnp.asarray(rest), height=height, width=width,
         spp=spp, k=k, fragments=n,
