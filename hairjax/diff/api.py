@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -62,11 +63,12 @@ class Differentiable:
     def retrace(self, params: Params) -> Differentiable:
         """A new function whose record is the forward walk at ``params``: the geometry,
         radius and lights they hold (the BVH rebuilt), their shadow rays cast anew."""
-        seg, prims, lights = scene_at(self.cfg, self.segments, self.consts, params)
-        tree, _ = build_tree(seg, self.cfg.render.bvh, self.cfg.render.trbvh_rounds,
-                             self.cfg.render.obb_factor, eye=self.camera.position,
-                             obb_storage=self.cfg.render.obb_storage, prims=prims)
-        rec = record(self.cfg, tree, prims, self.camera, lights)
+        with jax.enable_x64(False):  # the renderer's passes are float32/int32 programs
+            seg, prims, lights = scene_at(self.cfg, self.segments, self.consts, params)
+            tree, _ = build_tree(seg, self.cfg.render.bvh, self.cfg.render.trbvh_rounds,
+                                 self.cfg.render.obb_factor, eye=self.camera.position,
+                                 obb_storage=self.cfg.render.obb_storage, prims=prims)
+            rec = record(self.cfg, tree, prims, self.camera, lights)
         return Differentiable(self.cfg, self.hair, self.segments, self.consts, rec, self.camera,
                               self.checkpoint)
 
@@ -89,21 +91,25 @@ def scene_at(cfg, segments, consts: Constants, params: Params):
 
 def differentiable(cfg, dtype=jnp.float32, checkpoint=True):
     """``(f, params)``: the image of ``cfg`` as ``f(params) -> [H, W, 3]`` and the config's own
-    ``Params`` (of ``dtype``; float64 needs ``jax_enable_x64``).
+    ``Params`` (of ``dtype``). The walk runs in float32 whatever ``jax_enable_x64`` says;
+    float64 params are made with x64 enabled, and ``f`` must then be called with it enabled
+    (``with jax.enable_x64(True): ...``).
 
     The forward walk runs here once, with the settings of ``gradient_config``; visibility (the
     fragments each cone keeps, their order) and the shadow rays' transmittance are held fixed
     at it until ``f.retrace(params)``.
     """
     cfg = gradient_config(cfg)
-    if jnp.dtype(dtype) == jnp.float64 and jnp.zeros((), dtype).dtype != jnp.float64:
-        raise ConfigError("differentiable: dtype float64 needs jax_enable_x64")
-    scene = prepare(cfg)
-    hair = load_hair(cfg.scene)
-    segments = segments_of(hair, cfg.scene.radius_factor)
-    consts = constants_of(cfg, hair, segments, np.asarray(strand_ends(scene.prims)), dtype)
-    consts = consts._replace(eye=jnp.asarray(np.asarray(scene.camera.position, np.float64),
-                                             dtype))
-    rec = record(cfg, scene.tree, scene.prims, scene.camera, scene.lights)
+    with jax.enable_x64(False):  # the renderer's passes are float32/int32 programs
+        scene = prepare(cfg)
+        hair = load_hair(cfg.scene)
+        segments = segments_of(hair, cfg.scene.radius_factor)
+        ends = np.asarray(strand_ends(scene.prims))
+        rec = record(cfg, scene.tree, scene.prims, scene.camera, scene.lights)
+    with jax.enable_x64(jnp.dtype(dtype) == jnp.float64 or jax.config.jax_enable_x64):
+        consts = constants_of(cfg, hair, segments, ends, dtype)
+        consts = consts._replace(eye=jnp.asarray(np.asarray(scene.camera.position,
+                                                            np.float64), dtype))
+        params = initial_params(cfg, hair, dtype)
     f = Differentiable(cfg, hair, segments, consts, rec, scene.camera, checkpoint)
-    return f, initial_params(cfg, hair, dtype)
+    return f, params
