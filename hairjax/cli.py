@@ -286,6 +286,12 @@ def _run_experiment(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fit():  # lazily: its module imports jax
+    from hairjax.diff import fit
+
+    return fit
+
+
 COMMANDS: dict[str, Command] = {
     c.name: c
     for c in [
@@ -297,6 +303,8 @@ COMMANDS: dict[str, Command] = {
                 _configure_render, _run_render),
         Command("experiment", "reproduce a paper table (2-6): renders, TABLE.json, TABLE.md, "
                 "figures", _configure_experiment, _run_experiment),
+        Command("fit", "fit parameters of a config to a target image by gradient descent",
+                lambda p: _fit().configure_fit(p), lambda a: _fit().run_fit(a)),
     ]
 }
 
@@ -315,6 +323,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command in ("bvh", "render", "experiment"):
             runtime.one_device_per_core()
+        if args.command in ("bvh", "render", "experiment", "fit"):
             runtime.enable_compilation_cache()
         return COMMANDS[args.command].run(args)
     except HairjaxError as e:

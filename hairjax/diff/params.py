@@ -13,20 +13,10 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
+from hairjax.diff.groups import GROUPS
 from hairjax.traverse.cone import END0, END1
 
-# The parameter groups, as ``hairjax fit --params`` names them, and the fields of each.
-GROUPS = {
-    "colour": ("color",),
-    "strand_colour": ("strand_color",),
-    "shading": ("ambient", "diffuse", "specular", "shininess"),
-    "light": ("light_vec",),
-    "intensity": ("light_intensity",),
-    "radius": ("radius_factor",),
-    "strand_radius": ("strand_radius",),
-    "points": ("points",),
-}
-
+__all__ = ["GROUPS", "Constants", "Params", "constants_of", "initial_params"]
 
 class Params(NamedTuple):
     """Everything the image is a differentiable function of. NS strands, NL lights, P points."""
