@@ -17,6 +17,7 @@ from hairjax.diff.coverage import chord_coverage
 from hairjax.geometry import Cone, cone_coverage_analytic, cone_coverage_rays5
 from hairjax.geometry import coverage as cov
 
+
 @pytest.fixture(autouse=True)
 def x64():
     with jax.enable_x64(True):
@@ -149,7 +150,7 @@ def test_chord_coverage_matches_the_forward():
     pts_fn = jax.jit(jax.vmap(lambda s, d: _coverage_fn()(d, tan_a, s), in_axes=(None, 0)))
     for seg in segs:
         f_ref, p_ref = fwd(seg, dirs)
-        f, p = pts_fn(seg, dirs)
+        _, p = pts_fn(seg, dirs)
         np.testing.assert_allclose(np.asarray(cover(seg, dirs)), f_ref, atol=1e-12)
         hit = np.asarray(f_ref) > cov.COVERAGE_MIN
         np.testing.assert_allclose(np.asarray(p)[hit], np.asarray(p_ref)[hit], atol=1e-9)

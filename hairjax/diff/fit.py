@@ -180,7 +180,7 @@ def run_fit(args) -> int:
         raise HairjaxError(f"--target {args.target}: no such file")
     try:
         target = read_exr(args.target)
-    except Exception as e:  # OpenEXR raises its own types for a non-EXR file
+    except Exception as e:  # noqa: BLE001 - OpenEXR raises its own types for a non-EXR file
         raise HairjaxError(f"--target {args.target}: not a readable EXR ({e})") from None
     want = (cfg.image.height, cfg.image.width)
     if target.shape[:2] != want:
