@@ -139,3 +139,25 @@ def test_map_where_has_no_reverse_mode():
     assert float(jax.jvp(lambda x: total(x, mask), (jnp.ones(8),), (jnp.ones(8),))[1]) == 8.0
     with pytest.raises(ValueError, match="Reverse-mode differentiation does not work"):
         jax.jit(jax.grad(total))(jnp.ones((8,)), mask)
+
+
+def test_shading_gradients_finite_where_the_lobes_vanish():
+    """Tangent along a light (sin = 0) and the specular lobe at 0 (0^p): finite gradients."""
+    from hairjax.diff.shade import kajiya_kay, towards_lights
+
+    def colour(t, light, p):
+        dirs, arriving = towards_lights(jnp.array([False, True]), light, jnp.ones((2, 3)), p)
+        return jnp.sum(kajiya_kay(tuple(t), (0.0, 0.0, 1.0), jnp.array([0.5, 0.4, 0.3]), dirs,
+                                  arriving, jnp.ones((2,)), 0.05, 0.8, 0.3, 40.0))
+
+    grad = jax.jit(jax.grad(colour, argnums=(0, 1, 2)))
+    cases = [  # tangent, lights (directional, point), shading point
+        ([1.0, 0.0, 0.0], [[-1.0, 0.0, 0.0], [5.0, 0.0, 0.0]], (0.0, 0.0, 0.0)),  # parallel
+        ([0.0, 0.0, 1.0], [[0.0, 0.0, -1.0], [0.0, 0.0, 3.0]], (0.0, 0.0, 0.0)),  # along view
+        ([1.0, 0.0, 0.0], [[0.0, 1.0, 0.0], [0.0, 0.0, 0.0]], (0.0, 0.0, 0.0)),  # light at p
+        ([0.0, 0.0, 0.0], [[0.0, 1.0, 0.0], [1.0, 1.0, 1.0]], (0.0, 0.0, 0.0)),  # no tangent
+    ]
+    with jax.debug_nans(True):
+        for t, light, p in cases:
+            g = grad(jnp.array(t), jnp.array(light), p)
+            assert all(np.all(np.isfinite(np.asarray(x))) for x in g)
