@@ -145,12 +145,12 @@ def test_shading_gradients_finite_where_the_lobes_vanish():
     """Tangent along a light (sin = 0) and the specular lobe at 0 (0^p): finite gradients."""
     from hairjax.diff.shade import kajiya_kay, towards_lights
 
-    def colour(t, light, p):
+    def colour(t, light, p, shininess):
         dirs, arriving = towards_lights(jnp.array([False, True]), light, jnp.ones((2, 3)), p)
         return jnp.sum(kajiya_kay(tuple(t), (0.0, 0.0, 1.0), jnp.array([0.5, 0.4, 0.3]), dirs,
-                                  arriving, jnp.ones((2,)), 0.05, 0.8, 0.3, 40.0))
+                                  arriving, jnp.ones((2,)), 0.05, 0.8, 0.3, shininess))
 
-    grad = jax.jit(jax.grad(colour, argnums=(0, 1, 2)))
+    grad = jax.jit(jax.grad(colour, argnums=(0, 1, 2, 3)))
     cases = [  # tangent, lights (directional, point), shading point
         ([1.0, 0.0, 0.0], [[-1.0, 0.0, 0.0], [5.0, 0.0, 0.0]], (0.0, 0.0, 0.0)),  # parallel
         ([0.0, 0.0, 1.0], [[0.0, 0.0, -1.0], [0.0, 0.0, 3.0]], (0.0, 0.0, 0.0)),  # along view
@@ -159,5 +159,5 @@ def test_shading_gradients_finite_where_the_lobes_vanish():
     ]
     with jax.debug_nans(True):
         for t, light, p in cases:
-            g = grad(jnp.array(t), jnp.array(light), p)
+            g = grad(jnp.array(t), jnp.array(light), p, 40.0)
             assert all(np.all(np.isfinite(np.asarray(x))) for x in g)

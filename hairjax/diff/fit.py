@@ -89,10 +89,11 @@ def fit_scales(f, params):
     )
 
 
-def fit(f, params, target, groups, *, steps, lr, retrace_every=0, progress=False):
+def fit(f, params, target, groups, *, steps, lr, retrace_every=0, progress=False, mask=None):
     """(fitted Params, the function at the end (re-traced or not), loss per step [steps + 1]).
 
-    ``target`` [H, W, 3]; only the fields of ``groups`` move."""
+    ``target`` [H, W, 3]; only the fields of ``groups`` move, and of those only the entries
+    ``mask`` (a ``Params`` of bool arrays, or None per field: all) holds True."""
     import jax
     import jax.numpy as jnp
     import optax
@@ -123,6 +124,9 @@ def fit(f, params, target, groups, *, steps, lr, retrace_every=0, progress=False
             f = f.retrace(to_params(u))
         value, g = vg(u, f)
         g = Params(*(gi if ok else jnp.zeros_like(gi) for gi, ok in zip(g, free, strict=True)))
+        if mask is not None:
+            g = Params(*(gi if m is None else jnp.where(m, gi, 0.0)
+                         for gi, m in zip(g, mask, strict=True)))
         updates, state = opt.update(g, state, u)
         u = optax.apply_updates(u, updates)
         u = _floor(u, p0, scale)

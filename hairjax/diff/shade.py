@@ -1,10 +1,11 @@
 """Kajiya-Kay shading of one point on the gradient path: ``renderer.shade.shade_point``'s model
 (its docstring derives it), dtype-generic and with finite gradients everywhere.
 
-The forward's copy casts to float32 (its images' bits) and differentiates badly where the
-tangent is parallel to a light or to the view (sqrt at 0) and where the specular lobe is 0
-(d/dp x^p = x^p log x: 0 x -inf). Here each of those takes a safe argument in the branch a
-``where`` does not take. tests/test_grad.py checks the two agree in float32.
+The forward's copy casts to float32 (its images' bits), and its gradient is NaN where the
+tangent is parallel to a light or to the view: sin = sqrt(1 - cos^2) at 0, whose derivative
+is inf, times the clip's 0. Here each sqrt takes a safe argument in the branch a ``where`` does
+not take. (jnp.power needs no such care: its derivatives at a zero base are 0.)
+tests/test_grad.py checks the images agree with the render.
 """
 
 from __future__ import annotations
@@ -47,8 +48,7 @@ def kajiya_kay(tangent, view_dir, base, light_dirs, light_in, shadow, ambient, d
     sin_tl = safe_sqrt(1.0 - tl * tl)
     sin_te = safe_sqrt(1.0 - te * te)
     cos_cone = jnp.clip(sin_tl * sin_te - tl * te, 0.0, 1.0)
-    lobe = cos_cone > 0
-    spec = jnp.where(lobe, jnp.power(jnp.where(lobe, cos_cone, 1.0), shininess), 0.0)
+    spec = jnp.power(cos_cone, shininess)
     per_light = base[None, :] * (diffuse * sin_tl)[:, None] + (specular * spec)[:, None]
     lit = jnp.sum((shadow[:, None] * light_in) * per_light, axis=0)
     return base * ambient + lit
