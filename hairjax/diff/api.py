@@ -45,32 +45,51 @@ def gradient_config(cfg):
     return dataclasses.replace(cfg, render=r)
 
 
+class _Static:
+    """The walk's inputs a ``Differentiable`` keeps beside its arrays: static under jit, equal
+    only to itself (so a re-traced function of the same shapes reuses compiled programs)."""
+
+    def __init__(self, cfg, hair, segments, camera, checkpoint):
+        self.cfg, self.hair, self.segments = cfg, hair, segments
+        self.camera, self.checkpoint = camera, checkpoint
+
+
+@jax.tree_util.register_pytree_node_class
 class Differentiable:
     """The image as a function of ``Params``, the forward walk's ``Record`` bound.
 
-    ``checkpoint`` (default True): ``render_image``'s rematerialisation of each fragment.
+    A pytree (its constants and record are the leaves), so it can be an argument of a jitted
+    loss. ``checkpoint`` (default True): ``render_image``'s rematerialisation of each fragment.
     """
 
-    def __init__(self, cfg, hair, segments, consts: Constants, rec: Record, camera,
-                 checkpoint=True):
-        self.cfg, self.hair, self.segments = cfg, hair, segments
-        self.consts, self.record, self.camera = consts, rec, camera
-        self.checkpoint = checkpoint
+    def __init__(self, static: _Static, consts: Constants, rec: Record):
+        self.static, self.consts, self.record = static, consts, rec
+
+    cfg = property(lambda self: self.static.cfg)
+    hair = property(lambda self: self.static.hair)
+    camera = property(lambda self: self.static.camera)
+
+    def tree_flatten(self):
+        return (self.consts, self.record), self.static
+
+    @classmethod
+    def tree_unflatten(cls, static, children):
+        return cls(static, *children)
 
     def __call__(self, params: Params):
-        return render_image(params, self.consts, self.record, checkpoint=self.checkpoint)
+        return render_image(params, self.consts, self.record, checkpoint=self.static.checkpoint)
 
     def retrace(self, params: Params) -> Differentiable:
         """A new function whose record is the forward walk at ``params``: the geometry,
         radius and lights they hold (the BVH rebuilt), their shadow rays cast anew."""
+        st = self.static
         with jax.enable_x64(False):  # the renderer's passes are float32/int32 programs
-            seg, prims, lights = scene_at(self.cfg, self.segments, self.consts, params)
-            tree, _ = build_tree(seg, self.cfg.render.bvh, self.cfg.render.trbvh_rounds,
-                                 self.cfg.render.obb_factor, eye=self.camera.position,
-                                 obb_storage=self.cfg.render.obb_storage, prims=prims)
-            rec = record(self.cfg, tree, prims, self.camera, lights)
-        return Differentiable(self.cfg, self.hair, self.segments, self.consts, rec, self.camera,
-                              self.checkpoint)
+            seg, prims, lights = scene_at(st.cfg, st.segments, self.consts, params)
+            tree, _ = build_tree(seg, st.cfg.render.bvh, st.cfg.render.trbvh_rounds,
+                                 st.cfg.render.obb_factor, eye=st.camera.position,
+                                 obb_storage=st.cfg.render.obb_storage, prims=prims)
+            rec = record(st.cfg, tree, prims, st.camera, lights)
+        return Differentiable(st, self.consts, rec)
 
 
 def scene_at(cfg, segments, consts: Constants, params: Params):
@@ -111,5 +130,5 @@ def differentiable(cfg, dtype=jnp.float32, checkpoint=True):
         consts = consts._replace(eye=jnp.asarray(np.asarray(scene.camera.position,
                                                             np.float64), dtype))
         params = initial_params(cfg, hair, dtype)
-    f = Differentiable(cfg, hair, segments, consts, rec, scene.camera, checkpoint)
+    f = Differentiable(_Static(cfg, hair, segments, scene.camera, checkpoint), consts, rec)
     return f, params

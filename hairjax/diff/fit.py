@@ -116,7 +116,7 @@ def fit(f, params, target, groups, *, steps, lr, retrace_every=0, progress=False
     opt = optax.adam(lr)
     u = jax.tree_util.tree_map(jnp.zeros_like, params)
     state = opt.init(u)
-    vg = jax.value_and_grad(loss_of)
+    vg = jax.jit(jax.value_and_grad(loss_of))  # f is a pytree: re-traces of it reuse the program
     losses = []
     bar = tqdm(total=steps, disable=not progress, desc="fit", unit="step", leave=False)
     for step in range(steps):

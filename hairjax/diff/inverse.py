@@ -180,16 +180,6 @@ def run_strand_experiment(out: Path, steps=150, lr=0.05, retrace=10, shift_px=2.
     p_start = p_true._replace(points=p_true.points + jnp.asarray(shift, p_true.points.dtype))
     fs = [f.retrace(p_start) for f, _ in views]
 
-    class Views:  # fit() needs f(params), f.record (pixel size), f.retrace(params)
-        def __init__(self, fs):
-            self.fs, self.record = fs, fs[0].record
-
-        def __call__(self, p):
-            return jnp.concatenate([f(p) for f in self.fs], axis=1)
-
-        def retrace(self, p):
-            return Views([f.retrace(p) for f in self.fs])
-
     both = Views(fs)
     target = np.concatenate(targets, axis=1)
     mask = np.zeros(np.shape(p_true.points), bool)
@@ -228,6 +218,28 @@ def run_strand_experiment(out: Path, steps=150, lr=0.05, retrace=10, shift_px=2.
             "text": f"RMS {r_start:.2f} px -> {r_end:.3f} px over 3 views", "bound": "< 0.1 px",
             "seconds": seconds, "steps": steps, "loss": [losses[0], losses[-1]],
             "command": "python -m hairjax.diff.inverse --only strand"}
+
+
+@jax.tree_util.register_pytree_node_class
+class Views:
+    """Several views side by side as one function (what ``fit.fit`` needs: a pytree with
+    ``f(params)``, ``f.record`` for the pixel size, ``f.retrace(params)``)."""
+
+    def __init__(self, fs):
+        self.fs, self.record = list(fs), fs[0].record
+
+    def tree_flatten(self):
+        return (self.fs,), None
+
+    @classmethod
+    def tree_unflatten(cls, _, children):
+        return cls(children[0])
+
+    def __call__(self, p):
+        return jnp.concatenate([f(p) for f in self.fs], axis=1)
+
+    def retrace(self, p):
+        return Views([f.retrace(p) for f in self.fs])
 
 
 def _dir(f):
