@@ -79,3 +79,19 @@ def test_fit_names_a_missing_target(tmp_path, capsys):
     rc = main(["fit", str(cfg), "--target", str(tmp_path / "nope.exr"), "--params", "colour",
                "--out", str(tmp_path / "o")])
     assert rc == 2 and "--target" in capsys.readouterr().err
+
+
+def test_params_index_picks_one_light():
+    from hairjax.diff import Params
+    from hairjax.diff.fit import group_mask, parse_groups
+
+    p = Params(color=np.ones(3), strand_color=np.ones((4, 3)), ambient=np.ones(()),
+               diffuse=np.ones(()), specular=np.ones(()), shininess=np.ones(()),
+               light_vec=np.ones((2, 3)), light_intensity=np.ones(2), radius_factor=np.ones(()),
+               strand_radius=np.ones(4), points=np.ones((8, 3)))
+    names, mask = group_mask(p, parse_groups("light:1,colour"))
+    assert names == ("light", "colour")
+    assert mask.light_vec.tolist() == [[False] * 3, [True] * 3] and mask.color.all()
+    assert mask.points is None and group_mask(p, parse_groups("light"))[1] is None
+    with pytest.raises(Exception, match="light:2: light_vec has 2 entries"):
+        group_mask(p, parse_groups("light:2"))

@@ -53,15 +53,49 @@ def configure_fit(p):
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def parse_groups(text: str) -> tuple[str, ...]:
-    names = tuple(n.strip() for n in text.split(",") if n.strip())
+def parse_groups(text: str) -> tuple[tuple[str, int | None], ...]:
+    """``--params`` as (group, index) pairs: ``light:0`` is light 0's direction only (the index
+    is along the field's first axis: a light, a strand, a point), ``light`` every light's."""
     alias = {"color": "colour", "strand_color": "strand_colour"}
-    names = tuple(alias.get(n, n) for n in names)
-    bad = [n for n in names if n not in GROUPS]
-    if bad or not names:
-        raise ConfigError(f"--params {text!r}: unknown group {bad[0]!r} (groups: "
-                          f"{', '.join(GROUPS)})" if bad else f"--params {text!r}: no group")
-    return names
+    out = []
+    for item in (n.strip() for n in text.split(",")):
+        if not item:
+            continue
+        name, _, index = item.partition(":")
+        name = alias.get(name, name)
+        if name not in GROUPS:
+            raise ConfigError(f"--params {text!r}: unknown group {name!r} (groups: "
+                              f"{', '.join(GROUPS)}; add :N for one light, strand or point)")
+        if index and not index.isdigit():
+            raise ConfigError(f"--params {text!r}: {item!r}: the index must be an integer")
+        out.append((name, int(index) if index else None))
+    if not out:
+        raise ConfigError(f"--params {text!r}: no group")
+    return tuple(out)
+
+
+def group_mask(params, groups):
+    """(group names, a ``Params`` mask or None): the entries ``parse_groups``'s indices pick."""
+    import numpy as np
+
+    from hairjax.diff.params import Params
+
+    names = tuple(dict.fromkeys(g for g, _ in groups))
+    if all(i is None for _, i in groups):
+        return names, None
+    masks = {}
+    for g, i in groups:
+        for k in GROUPS[g]:
+            shape = np.shape(getattr(params, k))
+            if i is not None and (not shape or i >= shape[0]):
+                raise ConfigError(f"--params {g}:{i}: {k} has {shape[0] if shape else 0} "
+                                  "entries along its first axis")
+            m = masks.setdefault(k, np.zeros(shape, bool))
+            if i is None:
+                m[...] = True
+            else:
+                m[i] = True
+    return names, Params(**{k: masks.get(k) for k in Params._fields})
 
 
 def fit_scales(f, params):
@@ -125,7 +159,7 @@ def fit(f, params, target, groups, *, steps, lr, retrace_every=0, progress=False
         value, g = vg(u, f)
         g = Params(*(gi if ok else jnp.zeros_like(gi) for gi, ok in zip(g, free, strict=True)))
         if mask is not None:
-            g = Params(*(gi if m is None else jnp.where(m, gi, 0.0)
+            g = Params(*(gi if m is None else jnp.where(jnp.asarray(m), gi, 0.0)
                          for gi, m in zip(g, mask, strict=True)))
         updates, state = opt.update(g, state, u)
         u = optax.apply_updates(u, updates)
@@ -178,7 +212,7 @@ def run_fit(args) -> int:
         raise ConfigError(f"--lr {args.lr}: must be positive")
     if args.retrace_every < 0:
         raise ConfigError(f"--retrace-every {args.retrace_every}: must be 0 or more")
-    groups = parse_groups(args.params)
+    picked = parse_groups(args.params)
     cfg = load_config(args.config, args.sets)
     if not Path(args.target).is_file():
         raise HairjaxError(f"--target {args.target}: no such file")
@@ -193,16 +227,18 @@ def run_fit(args) -> int:
                           f"{want[1]}x{want[0]}")
     t0 = time.perf_counter()
     f, params = differentiable(cfg)
+    groups, mask = group_mask(params, picked)
     before = np.asarray(f(params))
     fitted, f, losses = fit(f, params, target, groups, steps=args.steps, lr=args.lr,
-                            retrace_every=args.retrace_every, progress=not args.quiet)
+                            retrace_every=args.retrace_every, progress=not args.quiet,
+                            mask=mask)
     after = np.asarray(f(fitted))
     seconds = time.perf_counter() - t0
     fields = [k for g in groups for k in GROUPS[g]]
     out = Path(args.out)
     command = "hairjax fit " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if len(
         sys.argv) > 2 else "hairjax fit"
-    record = {"config": str(args.config), "target": str(args.target), "groups": list(groups),
+    record = {"config": str(args.config), "target": str(args.target), "groups": list(groups), "params": args.params,
               "steps": args.steps, "lr": args.lr, "retrace_every": args.retrace_every,
               "seconds": seconds, "loss_initial": losses[0], "loss_final": losses[-1],
               "initial": _values(params, fields), "fitted": _values(fitted, fields),

@@ -53,7 +53,7 @@ EXPERIMENTS = {
     "radius": {"config": "configs/fit/radius.toml", "groups": "radius", "steps": 100,
                "lr": 0.02, "retrace": 10, "sets": ["scene.radius_factor=0.3"],
                "bound": "within 2%", "tangent": ("radius_factor", 0)},
-    "light": {"config": "configs/fit/light.toml", "groups": "light", "steps": 100, "lr": 0.01,
+    "light": {"config": "configs/fit/light.toml", "groups": "light:0", "steps": 100, "lr": 0.01,
               "retrace": 10, "sets": [f"lights.0.direction=[{', '.join(map(str, START_LIGHT))}]"],
               "bound": "within 1 degree", "tangent": ("light_vec", 0)},
 }
@@ -188,7 +188,7 @@ def run_strand_experiment(out: Path, steps=150, lr=0.05, retrace=10, shift_px=2.
     # only strand s moves: fit() moves whole fields, so the others are pinned by masking
     fitted, both, losses = fit(both, p_start, target, ("points",), steps=steps, lr=lr,
                                retrace_every=retrace, mask=Params(
-                                   **{k: (jnp.asarray(mask) if k == "points" else None)
+                                   **{k: (mask if k == "points" else None)
                                       for k in Params._fields}))
     seconds = time.perf_counter() - t0
     err = np.asarray(fitted.points, np.float64)[lo:hi] - np.asarray(p_true.points,
