@@ -114,7 +114,9 @@ def main(argv=None) -> int:
           f"{int(np.sqrt(f.record.spp))}")
     print("| group | components | cosine | norm ratio | pixels whose fragments change |")
     print("|---|---|---|---|---|")
-    for name, comps in group_components(params, f, args.points_of).items():
+    with jax.enable_x64(True):
+        groups = group_components(params, f, args.points_of)
+    for name, comps in groups.items():
         with jax.enable_x64(True):
             b = visibility_bias(f, params, comps)
         print(f"| {name} | {b.components} | {b.cosine:.4f} | {b.ratio:.3f} | "
