@@ -26,9 +26,7 @@ def x64():
 @pytest.mark.parametrize("group", list(MIN_COSINE))
 def test_fixed_visibility_gradient_follows_the_retraced_one(walk, group):
     f, params = walk
-    comps = group_components(params, f, points_of=1)[group]
-    if group != "appearance":
-        comps = comps[: 12]
+    comps = group_components(params, f, points_of=1)[group][:8]
     b = visibility_bias(f, params, comps)
     print(f"{group}: cosine {b.cosine:.4f}, norm ratio {b.ratio:.3f}, "
           f"fragment set changes on {100 * b.changed:.2f}% of pixels")

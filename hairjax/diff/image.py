@@ -61,6 +61,23 @@ def fragment(params: Params, consts: Constants, rec: Record, i, dtype):
     return f, col, consts.transparency[e]
 
 
+def _visibility(tau, t):
+    """([S, K] the product of the transmittances ``tau`` of the fragments strictly in front of
+    each, [S] the product of all) for slots sorted nearest first (``Record``'s order).
+
+    With the slots sorted, the fragments strictly in front of j are those before it, less the
+    ones at j's own depth: so vis_j = vis_{j-1} when t_{j-1} = t_j, else the inclusive product
+    up to j - 1. K steps of [S] products: the [S, K, K] mask product costs its reverse pass 6x
+    more on the default job.
+    """
+    k = tau.shape[1]
+    vis, run = [jnp.ones_like(tau[:, 0])], tau[:, 0]
+    for j in range(1, k):
+        vis.append(jnp.where(t[:, j - 1] < t[:, j], run, vis[-1]))
+        run = run * tau[:, j]
+    return jnp.stack(vis, axis=1), run
+
+
 @functools.partial(jax.jit, static_argnames=("checkpoint",))
 def render_image(params: Params, consts: Constants, rec: Record, checkpoint=True):
     """The image [H, W, 3] (linear RGB, the dtype of ``params.color``).
@@ -81,10 +98,8 @@ def render_image(params: Params, consts: Constants, rec: Record, checkpoint=True
     weight = put(jnp.zeros((slots,), dtype), f * (1.0 - tr) * rec.vis_ratio.astype(dtype))
     weight = weight.reshape(s_all, k)
     color = put(jnp.zeros((slots, 3), dtype), col).reshape(s_all, k, 3)
-    t = rec.frag_t
-    front = t[:, :, None] < t[:, None, :]  # [S, i, j]: fragment i is in front of j
-    vis = jnp.prod(jnp.where(front, tau[:, :, None], 1.0), axis=1)  # [S, K]
-    total = jnp.prod(tau, axis=1) * rec.rest.astype(dtype)  # [S]
+    vis, total = _visibility(tau, rec.frag_t)
+    total = total * rec.rest.astype(dtype)
     rgb = jnp.sum(color * (weight * vis)[:, :, None], axis=1) + consts.background[None, :] * \
         total[:, None]
     pix = rgb.reshape(rec.height * rec.width, rec.spp, 3)

@@ -128,6 +128,8 @@ def record(cfg, tree, prims, cam, lights) -> Record:
         ratio[g] = np.where(exact > 0, at_vis / np.where(exact > 0, exact, 1.0), 1.0)
         total_t = np.asarray(frags.at.trans)[real, -1]
         rest[g] = np.where(kept > 0, np.clip(total_t / np.where(kept > 0, kept, 1.0), 0, 1), 1)
+    if np.any(np.diff(frag_t, axis=1) < 0):  # image._visibility relies on the sink's order
+        raise ValueError("record: a sample's fragments are not sorted nearest first")
     flat = np.flatnonzero(frag_prim.reshape(-1) >= 0)
     n = flat.size
     pad = max(PAD, -(-n // PAD) * PAD)
