@@ -120,7 +120,10 @@ def to_markdown(rows, command) -> str:
         "the record; value-and-grad a mean-squared loss of it. Ratios: value-and-grad over `f`",
         "(backward + forward over forward, the goal <= 4, i.e. backward <= 3x forward) and over",
         "the render. Memory: XLA's figure for the compiled program (arguments, temporaries,",
-        "outputs), and the peak resident memory of a fresh process.",
+        "outputs), and the peak resident memory of a fresh process that renders, and of one that",
+        "records the walk and takes value-and-grad (where the two are equal, that figure does not",
+        "separate them: both peak in work they share). \"checkpoint\": `jax.checkpoint` around",
+        "each fragment's coverage and shading (`render_image(checkpoint=True)`; off by default).",
         "",
         ("| job | fragments | render s | walk s | f s | value-and-grad s | vg / f | vg / render "
          "| f MiB | vg MiB | vg / f memory | peak RSS render / grad MiB |"),

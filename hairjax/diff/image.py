@@ -79,12 +79,13 @@ def _visibility(tau, t):
 
 
 @functools.partial(jax.jit, static_argnames=("checkpoint",))
-def render_image(params: Params, consts: Constants, rec: Record, checkpoint=True):
+def render_image(params: Params, consts: Constants, rec: Record, checkpoint=False):
     """The image [H, W, 3] (linear RGB, the dtype of ``params.color``).
 
     ``checkpoint``: recompute each fragment's coverage and shading in the backward pass instead
-    of storing its intermediates (~100 values per shading point), which bounds the memory of
-    value-and-grad at a few arrays per fragment.
+    of storing its intermediates. Off by default: on the default job it made value-and-grad
+    about 2x slower for no smaller program (``python -m hairjax.bench.grad``), XLA already
+    keeping few of the per-point values.
     """
     dtype = params.color.dtype
     one = functools.partial(fragment, params, consts, rec, dtype=dtype)
