@@ -4,9 +4,10 @@
     result = hairjax.render(hairjax.load_config("configs/default.toml"))
     result.image  # [H, W, 3] float32, linear RGB
 
-The rendering names (``render``, ``prepare``, ``load_config``, ``RenderResult``, ``Scene``)
-load on first use, so ``import hairjax`` does not start jax: the CLI still sets the host
-device count before jax does (``hairjax.runtime``).
+The rendering names (``render``, ``prepare``, ``load_config``, ``RenderResult``, ``Scene``,
+and ``differentiable``: the cone-traced image as a function of its parameters,
+``docs/gradients.md``) load on first use, so ``import hairjax`` does not start jax: the CLI
+still sets the host device count before jax does (``hairjax.runtime``).
 """
 
 from hairjax.errors import ConfigError, HairFileError, HairjaxError, StatusError
@@ -18,6 +19,7 @@ _LAZY = {
     "Config": ("hairjax.config", "Config"),
     "render": ("hairjax.api", "render"),
     "prepare": ("hairjax.api", "prepare"),
+    "differentiable": ("hairjax.diff", "differentiable"),
     "RenderResult": ("hairjax.renderer.result", "RenderResult"),
     "Scene": ("hairjax.renderer.prepare", "Scene"),
 }
@@ -32,6 +34,7 @@ __all__ = [
     "Scene",
     "Segments",
     "StatusError",
+    "differentiable",
     "load_config",
     "prepare",
     "render",

@@ -49,6 +49,12 @@ def test_render_prepare_and_overrides_from_a_path_and_a_config():
     assert srgb.shape == (32, 32, 3) and srgb.min() >= 0.0 and srgb.max() <= 1.0
 
 
+def test_differentiable_is_a_public_name():
+    from hairjax.diff import api
+
+    assert hairjax.differentiable is api.differentiable and "differentiable" in dir(hairjax)
+
+
 def test_render_rejects_what_is_not_a_config():
     with pytest.raises(TypeError, match="a config is a hairjax.config.Config"):
         hairjax.render(42)
