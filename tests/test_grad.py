@@ -44,7 +44,18 @@ def walk():
     return f, params
 
 
+_LOSSES = {}
+
+
 def _loss(f, dtype):
+    """(loss, value-and-grad) of ``f``'s image, jitted once per walk and dtype."""
+    key = (id(f), np.dtype(dtype).name)
+    if key not in _LOSSES:
+        _LOSSES[key] = _make_loss(f, dtype)
+    return _LOSSES[key]
+
+
+def _make_loss(f, dtype):
     h, w = f.record.height, f.record.width
     weights = np.random.default_rng(0).uniform(-1.0, 1.0, (h, w, 3))
 
