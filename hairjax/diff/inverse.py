@@ -152,7 +152,7 @@ def _read(path):
 VIEWS = ("back", "side", [1.0, 1.0, 0.6])
 
 
-def run_strand_experiment(out: Path, steps=150, lr=0.05, retrace=10, shift_px=2.0) -> dict:
+def run_strand_experiment(out: Path, steps=80, lr=0.05, retrace=20, shift_px=2.0) -> dict:
     """One strand displaced by ``shift_px`` pixels (across the first view), put back from the
     three ``VIEWS`` at once: the loss is the sum of the views' mean squared errors."""
     from hairjax.config import load_config
