@@ -238,7 +238,7 @@ def run_fit(args) -> int:
     out = Path(args.out)
     command = "hairjax fit " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if len(
         sys.argv) > 2 else "hairjax fit"
-    record = {"config": str(args.config), "target": str(args.target), "groups": list(groups), "params": args.params,
+    record = {"config": _shown(args.config), "target": _shown(args.target), "groups": list(groups), "params": args.params,
               "steps": args.steps, "lr": args.lr, "retrace_every": args.retrace_every,
               "seconds": seconds, "loss_initial": losses[0], "loss_final": losses[-1],
               "initial": _values(params, fields), "fitted": _values(fitted, fields),
@@ -247,9 +247,19 @@ def run_fit(args) -> int:
     (out / "params.json").write_text(json.dumps(record, indent=1) + "\n")
     (out / "loss.csv").write_text("step,loss\n" + "".join(
         f"{i},{v:.9g}\n" for i, v in enumerate(losses)))
-    meta = {"config": str(args.config), "groups": list(groups)}
+    meta = {"config": _shown(args.config), "groups": list(groups)}
     for name, img in (("before", before), ("after", after), ("target", target)):
         write_outputs(out, name, img, meta)
     print(f"fit {','.join(groups)}: loss {losses[0]:.4g} -> {losses[-1]:.4g} in {args.steps} "
           f"steps, {seconds:.1f} s -> {out / 'params.json'}")
     return 0
+
+
+def _shown(path) -> str:
+    """``path`` as results record it: relative to the working directory when inside it (no
+    machine path in a results folder), else as given."""
+    p = Path(path)
+    try:
+        return p.resolve().relative_to(Path.cwd().resolve()).as_posix()
+    except ValueError:
+        return str(path)
