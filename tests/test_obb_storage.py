@@ -202,7 +202,8 @@ def test_derived_tree_shares_the_render_prims():
     assert own.seg_p0 is None and own.seg_p1 is None and own.seg_radius is None
     assert own.nbytes() == sc.tree.nbytes() and own.is_obb is sc.tree.is_obb
     from hairjax.experiments.tables import transfer_seconds
-    assert transfer_seconds(sc.tree, 1) > 0
+    # on the CPU backend a device_put is no transfer, and Table 5 leaves the column out
+    assert transfer_seconds(sc.tree, 1) is None
 
 
 def test_hybrid_memory_overhead_within_target():
