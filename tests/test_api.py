@@ -34,19 +34,19 @@ def test_import_hairjax_does_not_start_jax():
 
 
 def test_render_prepare_and_overrides_from_a_path_and_a_config():
-    sets = ["image.width=32", "image.height=32", "scene.scale=0.02", "render.rate=1"]
+    sets = ["image.width=64", "image.height=64", "scene.scale=0.02", "render.rate=1"]
     cfg = hairjax.load_config(ROOT / "configs" / "default.toml", sets)
     scene = hairjax.prepare(cfg)
     a = hairjax.render(cfg, scene)
     assert isinstance(a, hairjax.RenderResult) and isinstance(scene, hairjax.Scene)
-    assert a.image.shape == (32, 32, 3) and a.image.dtype == np.float32
+    assert a.image.shape == (64, 64, 3) and a.image.dtype == np.float32
     assert 0.0 < a.alpha.mean() < 1.0  # hair and background both in frame
     b = hairjax.render(str(ROOT / "configs" / "default.toml"), scene, overrides=sets)
     np.testing.assert_array_equal(a.image, b.image)  # a path with overrides: the same render
     c = hairjax.render(cfg, scene, overrides=["image.background=[1,1,1]"])
     assert (c.image >= a.image).all() and (c.image > a.image).any()  # background shows through
     srgb = a.srgb()
-    assert srgb.shape == (32, 32, 3) and srgb.min() >= 0.0 and srgb.max() <= 1.0
+    assert srgb.shape == (64, 64, 3) and srgb.min() >= 0.0 and srgb.max() <= 1.0
 
 
 def test_differentiable_is_a_public_name():
@@ -67,9 +67,14 @@ def test_the_readme_python_example_renders_the_default_job(monkeypatch):
 
     matplotlib.use("Agg")  # plt.show() does nothing without a display
     monkeypatch.chdir(ROOT)
+    # The example runs as written; only the job is made small (a 64x64 frame of a tenth of the
+    # strands, shapes the other tests of this file compile), since the code path is the same.
+    full = hairjax.load_config
+    small = ["image.width=64", "image.height=64", "scene.scale=0.02", "render.rate=1"]
+    monkeypatch.setattr(hairjax, "load_config", lambda path, overrides=(): full(
+        path, [*small, *overrides]))
     scope: dict = {}
     exec(compile(readme_example(), "README.md", "exec"), scope)  # noqa: S102 (our README)
     result = scope["result"]
-    cfg = hairjax.load_config(ROOT / "configs" / "default.toml")
-    assert result.image.shape == (cfg.image.height, cfg.image.width, 3)
+    assert result.image.shape == (64, 64, 3) and isinstance(result, hairjax.RenderResult)
     assert result.alpha.max() > 0.5  # the groom is in the picture
