@@ -48,3 +48,16 @@ def host_devices() -> None:
         return
     count = os.environ.get("HAIRJAX_DEVICES") or str(os.cpu_count() or 1)
     os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={count}".strip()
+
+
+def parse_jobs(text: str, known) -> list[str]:
+    """``--jobs`` "a,b" -> ["a", "b"]; a ConfigError naming the first unknown job (or an empty
+    list) and the known ones."""
+    from hairjax.errors import ConfigError
+
+    names = [j.strip() for j in text.split(",") if j.strip()]
+    bad = [j for j in names if j not in known]
+    if bad or not names:
+        raise ConfigError(f"--jobs: unknown job {bad[0] if bad else text!r} "
+                          f"(known: {', '.join(known)})")
+    return names

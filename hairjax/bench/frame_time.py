@@ -25,7 +25,7 @@ import sys
 import time
 from pathlib import Path
 
-from hairjax.bench import ROOT, host_devices
+from hairjax.bench import ROOT, host_devices, parse_jobs
 from hairjax.config import load_config
 from hairjax.errors import ConfigError, HairjaxError
 from hairjax.experiments import frame_time
@@ -122,11 +122,7 @@ def main(argv=None) -> int:
         print(msg, file=sys.stderr, flush=True)
 
     try:
-        names = [j.strip() for j in args.jobs.split(",") if j.strip()]
-        bad = [j for j in names if j not in JOBS]
-        if bad or not names:
-            raise ConfigError(f"--jobs: unknown job {bad[0] if bad else args.jobs!r} "
-                              f"(known: {', '.join(JOBS)})")
+        names = parse_jobs(args.jobs, JOBS)
         if args.block < 1 or args.min_samples < 1:
             raise ConfigError("--block and --min-samples must be >= 1")
         path = ROOT / ("configs/scenes/straight.toml" if args.quick else args.config)

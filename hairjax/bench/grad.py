@@ -24,7 +24,8 @@ import sys
 import time
 from pathlib import Path
 
-from hairjax.bench import ROOT
+from hairjax.bench import ROOT, parse_jobs
+from hairjax.errors import HairjaxError
 
 JOBS = {
     "default": ("configs/default.toml", []),
@@ -151,7 +152,11 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="the quick job, one repeat")
     ap.add_argument("--out", default=str(ROOT / "experiments/results/bench/grad.md"))
     args = ap.parse_args(argv)
-    jobs = ["quick"] if args.quick else args.jobs.split(",")
+    try:
+        jobs = ["quick"] if args.quick else parse_jobs(args.jobs, JOBS)
+    except HairjaxError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     repeat = 1 if args.quick else args.repeat
     rows = []
     for job in jobs:

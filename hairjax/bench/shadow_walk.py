@@ -43,7 +43,7 @@ import jax
 import numpy as np
 
 from hairjax import shadows
-from hairjax.bench import ROOT, host_devices
+from hairjax.bench import ROOT, host_devices, parse_jobs
 from hairjax.config import load_config
 from hairjax.errors import ConfigError, HairjaxError
 from hairjax.experiments.experiment import git_commit
@@ -190,11 +190,7 @@ def main(argv=None) -> int:
 
     try:
         walks = parse_walks(args.walks)
-        names = [j.strip() for j in args.jobs.split(",") if j.strip()]
-        bad = [j for j in names if j not in JOBS]
-        if bad or not names:
-            raise ConfigError(f"--jobs: unknown job {bad[0] if bad else args.jobs!r} "
-                              f"(known: {', '.join(JOBS)})")
+        names = parse_jobs(args.jobs, JOBS)
         cfgs = []
         for name in names:
             path, sets = JOBS[name]
