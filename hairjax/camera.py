@@ -33,8 +33,14 @@ __all__ = [
 class Camera:
     """A pinhole camera with an orthonormal basis (build it with :func:`make_camera`).
 
-    A pytree: the vectors are leaves, ``fov``/``width``/``height`` static, so it can be passed
-    into jitted functions as an argument.
+    A pytree whose every field is a leaf, the field of view and the image size included: a
+    pass compiled for one camera serves any other, whatever its size or fov (the shapes it
+    compiles for are the tile's, never the image's). The derived scalars are computed once on
+    the host and enter the passes as float32 values, rounded as XLA folded them when the size
+    and fov were compile-time constants: ``tan_half_*`` from float64, and ``ndc_*`` = 2 x the
+    float32 reciprocal of the size (XLA turned ``2 (p / width)`` into ``p x (2 / width)``), so
+    that every image is bit-identical to those of the static camera. On the host the fields
+    are plain Python numbers.
     """
 
     position: np.ndarray  # [3] float32 eye
@@ -45,21 +51,27 @@ class Camera:
     fov: float  # vertical field of view, degrees
     width: int
     height: int
-
-    @property
-    def tan_half_y(self) -> float:
-        return math.tan(math.radians(self.fov) / 2.0)
-
-    @property
-    def tan_half_x(self) -> float:
-        return self.tan_half_y * self.width / self.height
+    tan_half_y: float  # tan(fov / 2): the image plane's half height at unit distance
+    tan_half_x: float  # tan_half_y x width / height
+    ndc_x: float  # 2 / width (float32): a pixel column's step on [-1, 1]
+    ndc_y: float  # 2 / height (float32)
 
 
-jax.tree_util.register_pytree_node(
-    Camera,
-    lambda c: ((c.position, c.target, c.forward, c.right, c.up), (c.fov, c.width, c.height)),
-    lambda aux, ch: Camera(*ch, *aux),
-)
+def _camera_leaves(c: Camera):
+    # the scalars as 0-d numpy arrays, so that every leaf has a shape and a dtype (the compiled
+    # passes key on them); float32 is the passes' precision, the rounding the constants had
+    def f32(v):
+        return v if hasattr(v, "shape") else np.asarray(v, np.float32)
+
+    def i32(v):
+        return v if hasattr(v, "shape") else np.asarray(v, np.int32)
+
+    return ((c.position, c.target, c.forward, c.right, c.up, f32(c.fov), i32(c.width),
+             i32(c.height), f32(c.tan_half_y), f32(c.tan_half_x), f32(c.ndc_x),
+             f32(c.ndc_y)), None)
+
+
+jax.tree_util.register_pytree_node(Camera, _camera_leaves, lambda _, ch: Camera(*ch))
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -80,7 +92,11 @@ def make_camera(position, target, up, fov: float, width: int, height: int) -> Ca
         raise ConfigError(f"camera: fov {fov} / size {width}x{height} out of range")
     r = _unit(r)
     p, t, f, r, u = (np.asarray(v, np.float32) for v in (p, t, f, r, np.cross(r, f)))
-    return Camera(p, t, f, r, u, float(fov), int(width), int(height))
+    tan_y = math.tan(math.radians(fov) / 2.0)
+    ndc_x, ndc_y = (float(np.float32(2.0) * (np.float32(1.0) / np.float32(n)))
+                    for n in (width, height))
+    return Camera(p, t, f, r, u, float(fov), int(width), int(height), tan_y,
+                  tan_y * int(width) / int(height), ndc_x, ndc_y)
 
 
 def view_direction(view) -> np.ndarray:
@@ -143,17 +159,22 @@ def jitter_offsets(seed, pixel_index, sample_index):
 
 
 def _plane_point(cam: Camera, px, py, sx, sy, n: int, jitter=None):
-    """Image-plane (x, y) at unit distance of sub-pixel (sx, sy) of pixel (px, py), NxN grid."""
+    """(a, b) in [-1, 1]^2 of sub-pixel (sx, sy) of pixel (px, py), NxN grid: the image-plane
+    point at unit distance is (a tan_half_x, b tan_half_y)."""
     ox, oy = (0.5, 0.5) if jitter is None else (jitter[0], jitter[1])
-    u = (px + (sx + ox) / n) / cam.width
-    v = (py + (sy + oy) / n) / cam.height
-    return (2.0 * u - 1.0) * cam.tan_half_x, (1.0 - 2.0 * v) * cam.tan_half_y
+    u2 = (px + (sx + ox) / n) * cam.ndc_x  # 2 u, u = column / width in [0, 1]
+    v2 = (py + (sy + oy) / n) * cam.ndc_y
+    return u2 - 1.0, 1.0 - v2
 
 
-def _direction(cam: Camera, x, y):
-    f, r, u = (jnp.asarray(a, jnp.float32) for a in (cam.forward, cam.right, cam.up))
-    # component-wise: a jnp.dot on 3-vectors under vmap becomes many tiny library calls
-    dx, dy, dz = (f[i] + x * r[i] + y * u[i] for i in range(3))
+def _direction(cam: Camera, a, b):
+    """Unit direction through the plane point (a, b) of ``_plane_point``."""
+    f, r, u = (jnp.asarray(v, jnp.float32) for v in (cam.forward, cam.right, cam.up))
+    # component-wise: a jnp.dot on 3-vectors under vmap becomes many tiny library calls. The
+    # products are grouped a (r_i tan_x): the order XLA chose when tan was a constant, kept so
+    # that the rays are bit-identical to those of the static camera
+    dx, dy, dz = (f[i] + a * (r[i] * cam.tan_half_x) + b * (u[i] * cam.tan_half_y)
+                  for i in range(3))
     inv = jax.lax.rsqrt(dx * dx + dy * dy + dz * dz)
     return jnp.stack([dx * inv, dy * inv, dz * inv])
 
@@ -163,8 +184,8 @@ def primary_ray(cam: Camera, px, py, sx, sy, n: int, jitter=None):
 
     ``jitter`` in [0, 1)^2 moves the sample inside its sub-pixel cell (None: the cell centre).
     """
-    x, y = _plane_point(cam, px, py, sx, sy, n, jitter)
-    return jnp.asarray(cam.position, jnp.float32), _direction(cam, x, y)
+    a, b = _plane_point(cam, px, py, sx, sy, n, jitter)
+    return jnp.asarray(cam.position, jnp.float32), _direction(cam, a, b)
 
 
 def pixel_footprint_angle(cam: Camera) -> float:
@@ -186,10 +207,11 @@ def subpixel_cone(cam: Camera, px, py, sx, sy, n: int):
     neighbours overlap a little off-centre and never leave a gap. Like any disc inscribed in a
     square cell, the cones leave the small gaps where four cells meet; the paper accepts that.
     """
-    x, y = _plane_point(cam, px, py, sx, sy, n)
+    a, b = _plane_point(cam, px, py, sx, sy, n)
+    x, y = a * cam.tan_half_x, b * cam.tan_half_y
     half_w = cam.tan_half_y / (cam.height * n)
     tan_half = half_w * jax.lax.rsqrt(1.0 + x * x + y * y)
-    return jnp.asarray(cam.position, jnp.float32), _direction(cam, x, y), tan_half
+    return jnp.asarray(cam.position, jnp.float32), _direction(cam, a, b), tan_half
 
 
 def pixel_samples(px, py, n: int):

@@ -95,6 +95,25 @@ def test_renders_of_any_rate_with_the_same_tile_samples_share_every_pass(cache):
             np.testing.assert_array_equal(getattr(shared[rate], what), getattr(ref, what))
 
 
+def test_the_image_size_and_the_field_of_view_are_inputs_of_the_passes_not_their_code(cache):
+    """A camera's fov, width and height are leaves of its pytree: a frame of another size and
+    fov, in tiles of the same shape, reuses every compiled pass (the figures' crops and Figure
+    1's frames reuse the tables' passes this way)."""
+    first = driver.render(cfg(tile_pixels=64), scene())
+    raw = json.loads(json.dumps(BASE))
+    raw["render"].update(tile_pixels=64)
+    raw["image"].update(width=24, height=12)
+    frames = {}
+    for fov in (21.0, 60.0):
+        raw["camera"] = {"fov": fov}
+        other_cfg = config_from_dict(raw)
+        frames[fov] = driver.render(other_cfg, driver.prepare(other_cfg))
+    stats = driver.compile_stats()
+    assert counts(stats, "misses") == (1, 1, 1) and counts(stats, "hits") == (2, 2, 2)
+    assert frames[21.0].image.shape == (12, 24, 3) and first.image.shape == (20, 20, 3)
+    assert not np.array_equal(frames[21.0].image, frames[60.0].image)  # the fov was used
+
+
 # slow: the padding of a shared tile shape is checked by the test above (rates 1 and 2); this
 # adds a rate whose samples do not divide the tile (2048 = 227 x 9 + 5) and two more shapes
 @pytest.mark.slow
