@@ -10,27 +10,34 @@ from hairjax.bench import frame_time as bench
 from hairjax.experiments import frame_time as ft
 
 
-@pytest.mark.parametrize("rate, stride", [(1, 2), (2, 4), (4, 8), (16, 32)])
-def test_the_sample_holds_enough_samples_spread_over_the_whole_frame(rate, stride):
+@pytest.mark.parametrize("rate, stride, block", [(1, 2, 8), (2, 4, 8), (4, 8, 4), (16, 32, 1)])
+def test_the_sample_holds_enough_samples_spread_over_the_whole_frame(rate, stride, block):
     ids = ft.sample_pixels(1024, 1024, rate)
     # the strides at 1024x1024: every 2nd pixel each way at 1x1 ... every 32nd at 16x16
     assert len(ids) == (1024 // stride) ** 2
     assert len(ids) * rate * rate >= ft.MIN_SAMPLES
     assert len(np.unique(ids)) == len(ids) and ids.min() >= 0 and ids.max() < 1024 * 1024
     px, py = ids % 1024, ids // 1024
-    # every cell of the grid holds one block: the sample reaches every part of the frame
-    cell = stride * ft.BLOCK
-    counts = np.bincount((py // cell) * (1024 // cell) + px // cell)
-    assert (counts == ft.BLOCK ** 2).all() and len(counts) == (1024 // cell) ** 2
-    # ... and a block is contiguous: BLOCK consecutive columns in a row
-    row = np.sort(px[py == py.min()])[:ft.BLOCK]
-    assert (np.diff(row) == 1).all()
+    # every cell of the grid holds one block, and there are at least MIN_BLOCKS of them: the
+    # sample reaches every part of the frame, none standing for much of it
+    cell = stride * block
+    cells = (py // cell) * (1024 // cell) + px // cell
+    counts = np.bincount(cells)
+    assert (counts == block ** 2).all() and len(counts) == (1024 // cell) ** 2 >= ft.MIN_BLOCKS
+    # ... a block is a contiguous square (the largest of up to 8x8 that keeps MIN_BLOCKS) ...
+    first = cells == cells[0]
+    assert px[first].max() - px[first].min() == py[first].max() - py[first].min() == block - 1
+    # ... at a jittered place in its cell, not at the same place in every cell
+    corners = {(int(x), int(y)) for x, y in zip(px % cell, py % cell) if block > 1}
+    assert block == 1 or len(corners) > block * block
+    # the same sample every time (a spec's renders are reproducible)
+    np.testing.assert_array_equal(ids, ft.sample_pixels(1024, 1024, rate))
 
 
 def test_the_largest_stride_that_keeps_enough_samples_and_the_whole_frame_when_none_does():
     ids = ft.sample_pixels(100, 60, 1, min_samples=1000, block=4)
-    (stride,) = [k for k in range(1, 20) if np.array_equal(ids, ft._grid(100, 60, k, 4))]
-    assert stride > 1 and len(ids) >= 1000 > len(ft._grid(100, 60, stride + 1, 4))
+    (stride,) = [k for k in range(1, 20) if np.array_equal(ids, ft._grid(100, 60, k, 4, ft.SEED))]
+    assert stride > 1 and len(ids) >= 1000 > len(ft._grid(100, 60, stride + 1, 4, ft.SEED))
     np.testing.assert_array_equal(ft.sample_pixels(32, 32, 4), np.arange(32 * 32))
     assert len(ft.sample_pixels(300, 200, 1, min_samples=5000, block=3)) >= 5000
     with pytest.raises(ValueError, match="must be >= 1"):
@@ -68,7 +75,8 @@ def test_the_benchmark_row_compares_the_estimate_with_the_whole_frame(monkeypatc
 
     monkeypatch.setattr(bench.driver, "render", render)
     row = bench.run_job("j", cfg, None, min_samples=1024, block=4, log=lambda m: None)
-    assert seen == [1024, None]  # the sample (32x32 of 64x64 at 1x1), then the whole frame
+    # the sample (32x32 of 64x64 at 1x1) twice, the first discarded, then the whole frame
+    assert seen == [1024, 1024, None]
     assert row["estimate"]["seconds"] == pytest.approx(0.1 + 1.0 * 4)
     assert row["ratio"] == pytest.approx(4.1 / 4.2) and row["within"]
     assert row["cpu_ratio"] == pytest.approx(2.0 * 4 / 8.2)  # CPU seconds: no build term
@@ -76,3 +84,20 @@ def test_the_benchmark_row_compares_the_estimate_with_the_whole_frame(monkeypatc
     md = bench.markdown({"command": "c", "commit": "x", "date": "d", "devices": 2,
                          "scene": "s", "block": 4, "min_samples": 1024, "rows": [row]})
     assert "| j | 64x64 | grid | 1,024 |" in md and "| yes | 0.976 |" in md
+    seen.clear()
+    bench.run_job("j", cfg, None, min_samples=1024, block=4, log=lambda m: None, warm_up=False)
+    assert seen == [1024, None]
+
+
+def test_figures_widen_a_speedup_by_the_estimates_largest_measured_error(tmp_path):
+    from hairjax.experiments import figures
+
+    check = tmp_path / "frame_time.json"
+    check.write_text('{"rows": [{"ratio": 0.95}, {"ratio": 1.1}, {"ratio": 1.02}]}')
+    spec = {"windows": 64, "frame_samples": 1 << 18}
+    assert figures.estimate_band(spec, check) == pytest.approx(0.1)
+    assert figures.estimate_band({"windows": 0, "frame_samples": 1 << 18}, check) is None
+    assert figures.estimate_band(spec, tmp_path / "missing.json") is None
+    lo, hi = figures._banded(2.0, 3.0, 0.1)  # both times may be 10% off, either way
+    assert (lo, hi) == pytest.approx((2.0 * 0.9 / 1.1, 3.0 * 1.1 / 0.9))
+    assert figures._banded(2.0, 3.0, None) == (2.0, 3.0)

@@ -1,6 +1,6 @@
 """The whole-frame time estimate against renders of every pixel.
 
-    python -m hairjax.bench.frame_time [--md out.md] [--json out.json] [--block 8]
+    python -m hairjax.bench.frame_time [--md out.md] [--json out.json] [--block N]
     python -m hairjax.bench.frame_time --quick     # procedural straight, 128x128, seconds
 
 The tables' times are estimates of a whole frame's render (``experiments/frame_time.py``): a
@@ -13,8 +13,10 @@ scene, renders the sample, then the whole frame, and reports both pass times and
     size 1024: cone rays5 and analytic at 1x1 and 2x2, rays at 1x1 and 4x4
     size 512:  cone rays5 and analytic at 4x4, rays at 16x16
 
-Each render's compile is outside its pass times; the sample and the whole frame run back to
-back, so the machine's drift falls on both alike.
+Each render's compile is outside its pass times; a discarded render of the sample comes first
+(``--no-warm-up``: none), as in the tables, where the timed render follows the window render of
+the same passes. The sample and the whole frame run back to back, so the machine's drift falls
+on both alike.
 """
 
 from __future__ import annotations
@@ -56,10 +58,14 @@ def job_config(path, size, method, rate, coverage, extra=()):
     return load_config(path, sets)
 
 
-def run_job(name, cfg, scene, *, min_samples, block, log):
-    """One row: the sample's render and estimate, then the whole frame's render."""
+def run_job(name, cfg, scene, *, min_samples, block, log, warm_up=True):
+    """One row: the sample's render and estimate, then the whole frame's render. ``warm_up``:
+    a discarded render of the sample first, as the tables' timed render follows the window
+    render of the same passes (a pass's first run after compiling is slower)."""
     w, h = cfg.image.width, cfg.image.height
     ids = frame_time.sample_pixels(w, h, cfg.render.rate, min_samples=min_samples, block=block)
+    if warm_up:
+        driver.render(cfg, scene, pixels=ids)
     sample = driver.render(cfg, scene, pixels=ids)
     est = frame_time.estimate(sample.timings, sample.shadows, len(ids), w * h)
     whole = driver.render(cfg, scene)
@@ -86,10 +92,13 @@ def markdown(result) -> str:
         "",
         (f"`{result['command']}` at {result['commit']}, {result['date']}, {result['devices']} "
          f"host device(s), {result['scene']}. Each job renders a strided sample of the frame "
-         f"({result['block']}x{result['block']}-pixel blocks, at least "
-         f"{result['min_samples']:,} samples), scales its pass seconds to the frame's pixels "
+         + (f"({result['block']}x{result['block']}-pixel blocks, at least " if result["block"]
+            else f"({frame_time.METHOD}; at least ")
+         + f"{result['min_samples']:,} samples), scales its pass seconds to the frame's pixels "
          "with the light grid's build counted once (`experiments/frame_time.py`), then renders "
-         "every pixel. Pass seconds exclude compilation. Written by `python -m "
+         "every pixel. Pass seconds exclude compilation"
+         + ("; the sample's timed render follows a discarded one" if result.get("warm_up")
+            else "; the sample's timed render is its first") + ". Written by `python -m "
          "hairjax.bench.frame_time`."),
         "",
         ("| job | frame | shadows | sample pixels | sample s | per-frame s | estimate s | "
@@ -110,10 +119,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="configs/scenes/straight_real.toml")
     ap.add_argument("--jobs", default=",".join(JOBS), help=f"of {', '.join(JOBS)}")
-    ap.add_argument("--block", type=int, default=frame_time.BLOCK)
+    ap.add_argument("--block", type=int, default=None,
+                    help="pixels per side of a sampled block (default: the tables' choice)")
     ap.add_argument("--min-samples", type=int, default=frame_time.MIN_SAMPLES)
     ap.add_argument("--quick", action="store_true",
                     help="procedural straight at 128x128 (64 for the 512 jobs), 2^12 samples")
+    ap.add_argument("--no-warm-up", action="store_true",
+                    help="time the sample's first render after compiling")
     ap.add_argument("--md", default=None)
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
@@ -123,7 +135,7 @@ def main(argv=None) -> int:
 
     try:
         names = parse_jobs(args.jobs, JOBS)
-        if args.block < 1 or args.min_samples < 1:
+        if (args.block is not None and args.block < 1) or args.min_samples < 1:
             raise ConfigError("--block and --min-samples must be >= 1")
         path = ROOT / ("configs/scenes/straight.toml" if args.quick else args.config)
         extra = ["scene.scale=0.05"] if args.quick else []
@@ -143,14 +155,14 @@ def main(argv=None) -> int:
         if key not in scenes:  # one BVH per frame size (the camera frames the hair)
             scenes[key] = driver.prepare(cfg)
         rows.append(run_job(name, cfg, scenes[key], min_samples=min_samples, block=args.block,
-                            log=log))
+                            log=log, warm_up=not args.no_warm_up))
     import jax
 
     result = {"command": "python -m hairjax.bench.frame_time " + " ".join(
         argv if argv is not None else sys.argv[1:]), "commit": git_commit(),
         "date": time.strftime("%Y-%m-%d %H:%M"), "devices": len(jax.devices()),
         "scene": path.relative_to(ROOT).as_posix() if path.is_relative_to(ROOT) else str(path),
-        "block": args.block,
+        "block": args.block, "warm_up": not args.no_warm_up,
         "min_samples": min_samples, "rows": rows}
     md = markdown(result)
     print(md)

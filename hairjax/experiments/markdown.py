@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from hairjax.experiments import paper_numbers as paper
 from hairjax.experiments.equivalence import RULES, describe_speedup
-from hairjax.experiments.frame_time import BLOCK
+from hairjax.experiments.frame_time import METHOD
 from hairjax.experiments.spec import PAPER_ROWS
 from hairjax.experiments.tables import PHASES
 
@@ -50,7 +50,7 @@ def times_basis(spec: dict) -> str:
     """What the tables' times measure, in one sentence."""
     if spec.get("windows") and spec.get("frame_samples"):
         return (f"Times are the whole {spec['width']}x{spec['height']} frame's, estimated from "
-                f"a render of a strided sample of it ({BLOCK}x{BLOCK}-pixel blocks, at least "
+                f"a render of a strided sample of it ({METHOD}; at least "
                 f"{spec['frame_samples']:,} samples) scaled to its pixels, the light grid's or "
                 "shadow map's build counted once (`experiments/frame_time.py`); errors come "
                 "from the windows. Compilation is excluded.")

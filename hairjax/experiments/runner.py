@@ -327,7 +327,7 @@ class Runner:
         wins = self.windows
         key = render_key(cfg, frame, None if wins is None else {
             **wins.describe(), "origins": wins.origins.tolist(),
-            "frame_samples": self.spec.frame_samples, "frame_block": frame_time.BLOCK},
+            "frame_samples": self.spec.frame_samples, "frame_sample": frame_time.METHOD},
             env=self.key_environment)
         what = f"{scene} {bvh} {method} {rate}x{rate}" + (f" {coverage}" if coverage else "") + (
             f" shadows={shadows}" if shadows else "") + (
