@@ -97,6 +97,8 @@ def fig_rms_speedup(results, figures_dir, written, cache) -> None:
         return
     plt = _plt()
     cov = _primary(results)
+    res0 = next(iter(results.values()))
+    band = estimate_band(res0["spec"])
     for name, ylabel, value, paper_value, xs in (
         ("fig6_rms_vs_rate", "RMS error (%)", lambda c, ref: c["rms"],
          lambda row, r: paper.CONE[row][r][1], "rate"),
@@ -111,17 +113,24 @@ def fig_rms_speedup(results, figures_dir, written, cache) -> None:
             y = [value(c, row["reference"]) for _, c in cones]
             if xs == "spp":  # the spread: the reference frames' and the timing runs' ranges
                 lo, hi = zip(*(_speedup_range(c, row["reference"]) for _, c in cones))
-                ax.errorbar(x, y, yerr=[np.subtract(y, lo), np.subtract(hi, y)], fmt="o-",
-                            capsize=2, label=scene)
+                line = ax.errorbar(x, y, yerr=[np.subtract(y, lo), np.subtract(hi, y)],
+                                   fmt="o-", capsize=2, label=scene)
+                if band:  # and, fainter, that widened by the whole-frame estimate's error
+                    blo, bhi = zip(*(_banded(a, b, band) for a, b in zip(lo, hi)))
+                    ax.errorbar(x, y, yerr=[np.subtract(y, blo), np.subtract(bhi, y)], fmt="none",
+                                elinewidth=4, alpha=0.25, color=line.lines[0].get_color())
             else:
                 ax.plot(x, y, "o-", label=scene)
         for prow in paper.ROWS:
             rs = sorted(paper.CONE[prow])
             axp.plot([r if xs == "rate" else r * r for r in rs], [paper_value(prow, r) for r in rs],
                      "s--", label=prow)
-        res0 = next(iter(results.values()))
         ours_title = f"ours ({res0['preset']})" + (
             f"; times: {_time_label(res0['spec'])}" if xs == "spp" else "")
+        if xs == "spp":
+            ours_title += ("\nbars: range over the reference frames' and cone runs' times"
+                           + (f"; faint: also +-{100 * band:.0f}%, the estimate's largest error "
+                              "against whole-frame renders" if band else ""))
         for a, title in ((ax, ours_title), (axp, "paper (GTX 780 Ti, 1024x1024)")):
             a.set_xlabel("super-sampling rate N (NxN)" if xs == "rate" else "samples per pixel")
             a.set_ylabel(ylabel)
@@ -139,7 +148,9 @@ def fig_speedup_at_equivalence(results, figures_dir, written, cache) -> None:
     plt = _plt()
     cov = _primary(results)
     scenes = list(rows)
-    ours, err = [], []
+    res = next(results[t] for t in ("table2", "table3") if t in results)
+    band = estimate_band(res["spec"])
+    ours, err, berr = [], [], []
     for s in scenes:
         eq = rows[s]["equivalent_rate"]
         c = rows[s]["cones"].get((eq, cov)) if eq else None
@@ -147,12 +158,18 @@ def fig_speedup_at_equivalence(results, figures_dir, written, cache) -> None:
                     np.nan)
         lo, hi = _speedup_range(c, rows[s]["reference"]) if c else (np.nan, np.nan)
         err.append((ours[-1] - lo, hi - ours[-1]))
+        blo, bhi = _banded(lo, hi, band)
+        berr.append((ours[-1] - blo, bhi - ours[-1]))
     theirs = [paper.speedup_at_equivalence(_label(s)) if _label(s) in paper.CONE else np.nan
               for s in scenes]
     fig, ax = plt.subplots(figsize=(7, 3.5))
     x = np.arange(len(scenes))
     ax.bar(x - 0.2, ours, 0.4, yerr=np.transpose(err), capsize=3,
            label="ours (range: reference frames' and cone runs' times)")
+    if band:
+        ax.errorbar(x - 0.2, ours, yerr=np.transpose(berr), fmt="none", elinewidth=5,
+                    alpha=0.25, color="k", label=f"also +-{100 * band:.0f}% on each time: "
+                    "the whole-frame estimate's largest error")
     ax.bar(x + 0.2, theirs, 0.4, label="paper")
     for i, s in enumerate(scenes):
         eq = rows[s]["equivalent_rate"]
@@ -161,7 +178,6 @@ def fig_speedup_at_equivalence(results, figures_dir, written, cache) -> None:
                     fontsize=7)
     ax.set_xticks(x, [_label(s) for s in scenes], rotation=20)
     ax.set_ylabel("speedup at the equivalent rate")
-    res = next(results[t] for t in ("table2", "table3") if t in results)
     rr = res["spec"]["reference_rate"]
     ax.set_title(f"against the stochastic {rr}x{rr} reference's median time "
                  f"({res['spec']['repeats']} frames); equivalence: {res['equivalence_rule']}\n"
@@ -169,6 +185,31 @@ def fig_speedup_at_equivalence(results, figures_dir, written, cache) -> None:
     ax.legend()
     ax.grid(axis="y", alpha=0.3)
     _save(fig, figures_dir, "fig8_speedup_at_equivalence", written)
+
+
+# The whole-frame estimate's check against renders of every pixel (bench frame_time)
+FRAME_TIME_CHECK = Path(__file__).resolve().parents[2] / "experiments" / "results" / "bench" \
+    / "frame_time.json"
+
+
+def estimate_band(spec: dict, path: Path = FRAME_TIME_CHECK) -> float | None:
+    """The largest relative error of the whole-frame time estimate measured against renders
+    of every pixel (``python -m hairjax.bench.frame_time``'s JSON), when the tables' times are
+    such estimates and that check is at hand; else None."""
+    if not (spec.get("windows") and spec.get("frame_samples")):
+        return None
+    try:
+        rows = json.loads(Path(path).read_text())["rows"]
+        return max(abs(float(r["ratio"]) - 1.0) for r in rows)
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _banded(lo: float, hi: float, band: float | None) -> tuple[float, float]:
+    """A speedup's range widened by the estimate's error on both of its times."""
+    if not band:
+        return lo, hi
+    return lo * (1 - band) / (1 + band), hi * (1 + band) / (1 - band)
 
 
 def _speedup_range(cone: dict, ref: dict) -> tuple[float, float]:
