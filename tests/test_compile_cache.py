@@ -11,7 +11,7 @@ import pytest
 import tiny
 
 from hairjax.config import config_from_dict
-from hairjax.renderer import compiled, driver
+from hairjax.renderer import compiled, driver, tiles
 
 # the tiny scene and settings test_render and test_windows render too (tests/tiny.py), so that
 # the suite compiles their shared shapes once
@@ -74,21 +74,22 @@ def test_a_multi_tile_render_compiles_each_pass_once_and_runtime_settings_reuse_
 
 def test_renders_of_any_rate_with_the_same_tile_samples_share_every_pass(cache):
     """The rate is an input of the passes, not their code. Rate 1 at 256 pixels a tile and rate
-    2 at 64 hold the same 256 samples and reuse all three passes (the shape of the multi-tile
-    test above, so a suite run compiles it once); with ``tile_samples`` rates 1 and 2 share one
-    tile shape, the samples their pixels leave over being padding, and the images are
-    bit-identical to those rendered without padding."""
+    2 at 64 hold 256 samples, in tiles of one quantum, and reuse all three passes (the shape of
+    the multi-tile test above, so a suite run compiles it once); with ``tile_samples`` rates 1
+    and 2 share one larger tile shape, the samples their pixels leave over being padding, and
+    the images are bit-identical to those rendered in the smaller tiles."""
     one = driver.render(cfg(rate=1, tile_pixels=256), scene())
     two = driver.render(cfg(rate=2, tile_pixels=64), scene())
-    assert one.tile_samples == two.tile_samples == 256
+    assert one.tile_samples == two.tile_samples == tiles.TILE_QUANTUM
     stats = driver.compile_stats()
     assert counts(stats, "misses") == (1, 1, 1) and counts(stats, "hits") == (1, 1, 1)
     assert not np.array_equal(one.image, two.image)  # the rate was used
 
-    shared = {rate: driver.render(cfg(rate=rate, tile_samples=2048), scene()) for rate in (1, 2)}
+    big = 2 * tiles.TILE_QUANTUM
+    shared = {rate: driver.render(cfg(rate=rate, tile_samples=big), scene()) for rate in (1, 2)}
     stats = driver.compile_stats()
     assert counts(stats, "misses") == (2, 2, 2) and counts(stats, "hits") == (2, 2, 2)
-    assert {r.tile_samples for r in shared.values()} == {2048}
+    assert {r.tile_samples for r in shared.values()} == {big}
     assert shared[1].tiles == shared[2].tiles == 1  # 400 pixels x 1 or 4 samples fit, padded
     for rate, ref in ((1, one), (2, two)):
         for what in ("image", "alpha", "tests"):
@@ -120,7 +121,8 @@ def test_the_image_size_and_the_field_of_view_are_inputs_of_the_passes_not_their
 def test_a_rate_whose_samples_do_not_divide_the_shared_tile_renders_the_same_bits(cache):
     alone = driver.render(cfg(rate=3), scene())
     shared = driver.render(cfg(rate=3, tile_samples=2048), scene())
-    assert shared.tile_samples == 2048 and shared.tiles == 3  # 192 pixels x 9 samples fit
+    # 192 pixels x 9 samples fit in 2048, in a tile of one quantum
+    assert shared.tile_samples == tiles.TILE_QUANTUM and shared.tiles == 3
     for what in ("image", "alpha", "tests"):
         np.testing.assert_array_equal(getattr(shared, what), getattr(alone, what))
 

@@ -126,10 +126,13 @@ def test_tile_samples_fit_whole_pixels_and_pad_each_devices_block(devices):
     for spp in (1, 4, 9):
         per = tiles.tile_pixels(c, spp, 1, devices)
         cap = tiles.tile_samples(c, per, spp, 1, devices)
-        assert per % (tiles.TILE_ALIGN * devices) == 0 and per * spp <= cap == 2048
-    # Unset, a tile holds its pixels' samples; set below one aligned row of pixels, that.
-    assert tiles.tile_samples(cfg(), 64, 4, 1) == 256
-    assert tiles.tile_samples(cfg(tile_samples=100), 64, 4, 1) == 256
+        assert per % (tiles.TILE_ALIGN * devices) == 0 and per * spp <= 2048
+        assert cap == tiles.TILE_QUANTUM  # 2048 rounded up to a whole quantum
+    # Unset, a tile holds its pixels' samples, in whole quanta; above a quantum, the next one.
+    assert tiles.tile_samples(cfg(), 64, 4, 1) == tiles.TILE_QUANTUM
+    assert tiles.tile_samples(cfg(tile_samples=100), 64, 4, 1) == tiles.TILE_QUANTUM
+    q = tiles.TILE_QUANTUM
+    assert tiles.tile_samples(cfg(), q // 4 + 64, 4, 1) == 2 * q
     # The budget still caps the tile (up to the rounding to whole aligned blocks).
     small = cfg({"width": 1024, "height": 1024}, tile_samples=1 << 24, memory_budget_mb=1)
     assert tiles.tile_samples(small, 64, 1, 1) == -(-tiles.budget_samples(small, 1) // 64) * 64

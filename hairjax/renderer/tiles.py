@@ -19,7 +19,7 @@ from hairjax.config import Config
 from hairjax.renderer.mask import MASK_POINTS
 from hairjax.renderer.shade import ordered_sum
 
-__all__ = ["MAX_TILE_SAMPLES", "TILE_ALIGN", "Tile", "TilePlan", "budget_samples", "pixel_mean",
+__all__ = ["MAX_TILE_SAMPLES", "TILE_ALIGN", "TILE_QUANTUM", "Tile", "TilePlan", "budget_samples", "pixel_mean",
            "pixel_rows", "plan_tiles", "sample_ids", "tile_order", "tile_pixels", "tile_samples",
            "tiles"]
 
@@ -29,6 +29,7 @@ BYTES_PER_SAMPLE_BASE = 320
 BYTES_PER_SHADOW_RAY = 96
 MAX_TILE_SAMPLES = 1 << 18
 TILE_ALIGN = 64
+TILE_QUANTUM = 4096  # tile sizes are whole multiples of this many samples (within budget)
 
 
 def budget_samples(cfg: Config, points_per_fragment: int, devices: int = 1) -> int:
@@ -96,10 +97,18 @@ def tile_samples(cfg: Config, per_tile: int, samples_per_pixel: int, points_per_
                  devices: int = 1) -> int:
     """Samples a tile holds: its pixels x rate^2, or ``render.tile_samples`` (within the memory
     budget) when that is more; rounded up to a multiple of TILE_ALIGN x ``devices``
-    (``tile_pixels``'s reason). Renders with the same value share compiled passes."""
+    (``tile_pixels``'s reason), then to whole multiples of TILE_QUANTUM, unless that passes
+    the budget. Renders with the same value share compiled passes."""
     align = TILE_ALIGN * devices
-    want = min(cfg.render.tile_samples, budget_samples(cfg, points_per_fragment, devices))
-    return -(-max(per_tile * samples_per_pixel, want) // align) * align
+    budget = budget_samples(cfg, points_per_fragment, devices)
+    want = min(cfg.render.tile_samples, budget)
+    need = -(-max(per_tile * samples_per_pixel, want) // align) * align
+    # Rounded up to whole quanta of TILE_QUANTUM samples, within the budget: small renders of
+    # other sizes then share the compiled passes (a camera's size is an input, the tile's shape
+    # is not), and a large tile grows by at most one quantum. A padding sample is never traced.
+    quantum = -(-TILE_QUANTUM // align) * align
+    size = -(-need // quantum) * quantum
+    return max(need, min(size, budget // align * align))
 
 
 def sample_ids(ids, samples_per_pixel: int, capacity: int, devices: int):
