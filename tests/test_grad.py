@@ -139,6 +139,32 @@ def test_gradient_path_holds_no_loop(walk):
     assert "while" not in text and "scan" not in text
 
 
+def test_rematerialised_chunks_give_the_same_image_and_gradient(walk, monkeypatch):
+    """``checkpoint``: the fragments in chunks under ``lax.map``, each recomputed in the reverse
+    pass; the last chunk's repeated fragments get no gradient. Same image and gradient as one
+    vmap over every fragment (float64), through a scan and still no while loop."""
+    from hairjax.diff import image as image_mod
+
+    f, params = walk
+    n = f.record.frag_seg.shape[0]
+    chunk = 64 if n % 64 else 63  # F > 200: 4 chunks or more, the last one partial
+    monkeypatch.setattr(image_mod, "CHUNK", chunk)
+    assert n > 3 * chunk and n % chunk
+    with jax.enable_x64(True):
+        def loss(p, ck):
+            img = image_mod.render_image.__wrapped__(p, f.consts, f.record, checkpoint=ck)
+            return jnp.sum(img ** 2), img
+
+        (va, ia), ga = jax.value_and_grad(lambda p: loss(p, False), has_aux=True)(params)
+        (vb, ib), gb = jax.value_and_grad(lambda p: loss(p, True), has_aux=True)(params)
+        text = str(jax.make_jaxpr(jax.grad(lambda p: loss(p, True)[0]))(params))
+    np.testing.assert_allclose(np.asarray(ib), np.asarray(ia), rtol=1e-12, atol=1e-14)
+    assert float(vb) == pytest.approx(float(va), rel=1e-12)
+    for a, b in zip(jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-10, atol=1e-12)
+    assert "scan" in text and "while" not in text
+
+
 def test_map_where_has_no_reverse_mode():
     """Why the gradient path compacts the fragments on the host: ``sparse.map_where`` (under
     the renderer's shading and point passes) loops a data-dependent number of times."""

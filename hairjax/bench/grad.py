@@ -115,7 +115,7 @@ def to_markdown(rows, command) -> str:
     lines = [
         "# The gradient path: time and memory against the forward render",
         "",
-        f"`{command}`, on a 2-core CPU shared with other work (wall times, medians). The",
+        f"`{command}` (wall times, medians). The",
         "render is `hairjax render`'s passes (trace, shadow rays, shading); the walk is the same",
         "trace and shadow rays recorded for the gradient path; `f` the gradient path's image from",
         "the record; value-and-grad a mean-squared loss of it. Ratios: value-and-grad over `f`",
@@ -123,8 +123,9 @@ def to_markdown(rows, command) -> str:
         "the render. Memory: XLA's figure for the compiled program (arguments, temporaries,",
         "outputs), and the peak resident memory of a fresh process that renders, and of one that",
         "records the walk and takes value-and-grad (where the two are equal, that figure does not",
-        "separate them: both peak in work they share). \"checkpoint\": `jax.checkpoint` around",
-        "each fragment's coverage and shading (`render_image(checkpoint=True)`; off by default).",
+        "separate them: both peak in work they share). \"checkpoint\": the fragments' coverage and",
+        "shading in chunks of 16,384 under `lax.map`, each rematerialised in the reverse pass",
+        "(`render_image(checkpoint=True)`).",
         "",
         ("| job | fragments | render s | walk s | f s | value-and-grad s | vg / f | vg / render "
          "| f MiB | vg MiB | vg / f memory | peak RSS render / grad MiB |"),

@@ -78,20 +78,36 @@ def _visibility(tau, t):
     return jnp.stack(vis, axis=1), run
 
 
+# Fragments per rematerialised chunk (``render_image(checkpoint=True)``): the reverse pass then
+# holds one chunk's intermediates at a time, not every fragment's.
+CHUNK = 1 << 14
+
+
+def _fragments(one, n: int, checkpoint: bool):
+    """(f [n], colour [n, 3], transparency [n]) of fragments 0..n-1 by ``one``. With
+    ``checkpoint``, in chunks of ``CHUNK`` under ``lax.map`` (a scan: reverse mode goes through
+    it, as it does not through a while loop), each chunk rematerialised in the backward pass, so
+    that what the reverse pass keeps is a chunk's intermediates, not all F fragments'. The last
+    chunk repeats the last fragment; its copies are cut off, so they get no gradient."""
+    if not checkpoint or n <= CHUNK:
+        return jax.vmap(one)(jnp.arange(n))
+    m = -(-n // CHUNK)
+    ids = jnp.minimum(jnp.arange(m * CHUNK, dtype=jnp.int32), n - 1).reshape(m, CHUNK)
+    f, col, tr = jax.lax.map(jax.checkpoint(jax.vmap(one)), ids)
+    return f.reshape(-1)[:n], col.reshape(-1, 3)[:n], tr.reshape(-1)[:n]
+
+
 @functools.partial(jax.jit, static_argnames=("checkpoint",))
 def render_image(params: Params, consts: Constants, rec: Record, checkpoint=False):
     """The image [H, W, 3] (linear RGB, the dtype of ``params.color``).
 
-    ``checkpoint``: recompute each fragment's coverage and shading in the backward pass instead
-    of storing its intermediates. Off by default: on the default job it made value-and-grad
-    about 2x slower for no smaller program (``python -m hairjax.bench.grad``), XLA already
-    keeping few of the per-point values.
+    ``checkpoint``: the fragments' coverage and shading in rematerialised chunks
+    (``_fragments``), for a reverse pass whose memory does not grow with every fragment's
+    intermediates; ``python -m hairjax.bench.grad`` measures both ways.
     """
     dtype = params.color.dtype
     one = functools.partial(fragment, params, consts, rec, dtype=dtype)
-    if checkpoint:
-        one = jax.checkpoint(one)
-    f, col, tr = jax.vmap(one)(jnp.arange(rec.frag_seg.shape[0]))
+    f, col, tr = _fragments(one, rec.frag_seg.shape[0], checkpoint)
     s_all, k = rec.frag_t.shape
     slots = s_all * k
     put = lambda init, x: init.at[rec.frag_slot].set(x, mode="drop")
