@@ -1,0 +1,208 @@
+"""Where the cone's error comes from: each approximation swapped for its exact counterpart.
+
+    python -m hairjax.bench.cone_budget [--scenes straight_real,curly,wavy_thin] [--rates 1,2,4]
+        [--md out.md] [--json out.json] [--cache DIR] [--no-times]
+    python -m hairjax.bench.cone_budget --quick     # the ci preset's thinned scene, seconds
+
+A cone carries approximations a stochastic ray does not. Starting from the paper's cone (rays5,
+AT composite, the paper's cut-off, 8 fragments and 8 AT nodes, spiral shading points), each
+component is swapped alone for the exact counterpart the renderer has (``SWAPS``), and then all
+of them together; the drop of the cone's RMS and FLIP against reference frame 0 (stochastic
+16x16, on table2's window sample of the preset) is that component's share. The reference's own
+distance to a second reference frame is the floor no cone can go below. With times (default),
+every render is also timed on the whole frame's strided sample (``experiments/frame_time.py``),
+so each swap's cost is a whole-frame time beside the paper cone's.
+
+Two approximations have no exact counterpart in the renderer yet and are not swapped: the few
+stored shading points of a fragment in place of the shading integral over its footprint, and
+one shadow ray per shading point in place of one per sample. Their share is part of what is
+left when everything else is exact.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from hairjax.bench import ROOT, host_devices, parse_jobs
+from hairjax.errors import ConfigError, HairjaxError
+from hairjax.experiments import frame_time
+from hairjax.experiments.cache import RenderCache
+from hairjax.experiments.experiment import git_commit
+from hairjax.experiments.metrics import error_metrics
+from hairjax.experiments.runner import Runner, timed_frame
+from hairjax.experiments.spec import load_spec
+from hairjax.renderer import driver
+
+SPEC = ROOT / "configs" / "experiments" / "table2.toml"
+
+# component -> (what the paper's cone does, render settings of the exact counterpart)
+SWAPS = {
+    "coverage": ("5-ray area estimate", {"coverage": "analytic"}),
+    "coverage rule": ("coverage <= 0.3 dropped", {"coverage_rule": False}),
+    "visibility": ("coverage as AT alpha", {"composite": "mask"}),
+    "fragment list": ("paper cut-off, 8 fragments, 8 AT nodes",
+                      {"cutoff": "exact", "fragments": 32, "at_nodes": 32}),
+    "shading points": ("spiral rays' hits", {"cone_points": "chord"}),
+}
+EXACT = {k: v for _, (_, s) in SWAPS.items() for k, v in s.items()}
+
+
+def _errors(ref, res, wins) -> dict:
+    img = wins.mosaic(res.image)
+    return error_metrics(ref, img, wins)
+
+
+def measure(runner: Runner, scene: str, rates, *, times: bool, frame_samples: int, log):
+    """Rows of one scene: per rate, the paper cone, each swap, all swaps; and the floor."""
+    s = runner.spec
+    bvh = s.bvh[0]
+    refs = [runner.render(scene, bvh, "ray", s.reference_rate, frame=i) for i in range(2)]
+    ref = refs[0].image
+    floor = error_metrics(ref, refs[1].image, runner.windows)
+    prepared = runner.prepared(scene, bvh)
+    ids = runner.windows.pixel_ids()
+    rows = [{"scene": scene, "rate": None, "setting": "reference frame 1 (floor)",
+             "errors": floor, "seconds": refs[1].seconds if times else None}]
+    for rate in rates:
+        paper = runner.config(scene, bvh, "cone", rate, "rays5")
+        settings = [("paper cone (rays5)", {})] + [(f"{k} exact", v) for k, (_, v) in SWAPS.items()]
+        settings.append(("all exact", EXACT))
+        settings += [(f"all exact but {k}", {x: y for x, y in EXACT.items() if x not in v})
+                     for k, (_, v) in SWAPS.items()]
+        for name, swap in settings:
+            cfg = paper.with_render(**swap) if swap else paper
+            res = driver.render(cfg, prepared, pixels=ids)
+            row = {"scene": scene, "rate": rate, "setting": name, "swap": swap,
+                   "errors": _errors(ref, res, runner.windows), "seconds": None}
+            if times:
+                row["frame_time"] = timed_frame(cfg, prepared, frame_samples)
+                row["seconds"] = row["frame_time"]["seconds"]
+            log(f"# {scene} {rate}x{rate} {name}: RMS {row['errors']['rms']:.3f}% FLIP "
+                f"{row['errors']['flip']:.4f}" + (f", {row['seconds']:.1f} s / frame"
+                                                   if times else ""))
+            rows.append(row)
+    runner.release(scene)
+    return rows
+
+
+def shares(rows) -> list[dict]:
+    """Per scene and rate, each component's share: the paper cone's error minus the error with
+    that one component exact, over the paper cone's error above the floor (RMS and FLIP)."""
+    out = []
+    floor = {r["scene"]: r["errors"] for r in rows if r["rate"] is None}
+    for r in rows:
+        if r["rate"] is None or r["setting"] == "paper cone (rays5)":
+            continue
+        paper = next(p for p in rows if p["scene"] == r["scene"] and p["rate"] == r["rate"]
+                     and p["setting"] == "paper cone (rays5)")
+        d = {}
+        for m in ("rms", "flip"):
+            above = paper["errors"][m] - floor[r["scene"]][m]
+            d[m] = (paper["errors"][m] - r["errors"][m]) / above if above > 0 else None
+        cost = (r["seconds"] / paper["seconds"] if r["seconds"] and paper["seconds"]
+                else None)
+        out.append({"scene": r["scene"], "rate": r["rate"], "setting": r["setting"],
+                    "share": d, "cost": cost})
+    return out
+
+
+def markdown(result) -> str:
+    lines = [
+        "# The cone's error budget: each approximation swapped for its exact counterpart",
+        "",
+        (f"`{result['command']}` at {result['commit']}, {result['date']}, {result['devices']} "
+         f"host device(s); windows and reference of {result['spec']} (preset "
+         f"{result['preset']}). Errors against reference frame 0 over the counted pixels; "
+         "share = (paper cone's error - error with the swap) / (paper cone's error - the "
+         "floor, reference frame 1's error); cost = whole-frame seconds over the paper cone's "
+         "(`experiments/frame_time.py`). Written by `python -m hairjax.bench.cone_budget`."),
+        "",
+        "| component | the paper's cone | exact counterpart |",
+        "|---|---|---|",
+    ]
+    for k, (paper, swap) in SWAPS.items():
+        lines.append(f"| {k} | {paper} | {', '.join(f'`{a} = {b!r}`' for a, b in swap.items())} |")
+    lines += ["", ("| scene | rate | setting | RMS % | FLIP | RMS share | FLIP share | "
+                   "s / frame | cost |"), "|---|---:|---|---:|---:|---:|---:|---:|---:|"]
+    sh = {(s["scene"], s["rate"], s["setting"]): s for s in result["shares"]}
+
+    def pct(v):
+        return "—" if v is None else f"{100 * v:.0f}%"
+
+    for r in result["rows"]:
+        s = sh.get((r["scene"], r["rate"], r["setting"]), {"share": {}, "cost": None})
+        rate = "—" if r["rate"] is None else f"{r['rate']}x{r['rate']}"
+        sec = "—" if r["seconds"] is None else f"{r['seconds']:.1f}"
+        cost = "—" if s["cost"] is None else f"{s['cost']:.2f}x"
+        lines.append(f"| {r['scene']} | {rate} | {r['setting']} | {r['errors']['rms']:.3f} | "
+                     f"{r['errors']['flip']:.4f} | {pct(s['share'].get('rms'))} | "
+                     f"{pct(s['share'].get('flip'))} | {sec} | {cost} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--spec", default=str(SPEC))
+    ap.add_argument("--preset", default="cpu")
+    ap.add_argument("--scenes", default="straight_real,curly,wavy_thin")
+    ap.add_argument("--rates", default="1,2,4")
+    ap.add_argument("--cache", default=None, help="render cache for the references (default: "
+                    "a temporary folder)")
+    ap.add_argument("--no-times", action="store_true", help="errors only: no whole-frame times")
+    ap.add_argument("--quick", action="store_true", help="the ci preset's scene, rates 1,2")
+    ap.add_argument("--md", default=None)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+
+    def log(msg):
+        print(msg, file=sys.stderr, flush=True)
+
+    try:
+        preset = "ci" if args.quick else args.preset
+        spec = load_spec(args.spec, preset)
+        scenes = spec.scenes if args.quick else parse_jobs(args.scenes, spec.scenes)
+        try:
+            rates = [int(r) for r in ("1,2" if args.quick else args.rates).split(",")]
+        except ValueError:
+            raise ConfigError(f"--rates {args.rates!r}: comma-separated integers") from None
+        if not rates or min(rates) < 1 or max(rates) > 16:
+            raise ConfigError(f"--rates {args.rates!r}: each in 1..16")
+        if not spec.windows:
+            raise ConfigError(f"{args.spec} preset {preset}: no window sample (windows = 0)")
+        frame_samples = spec.frame_samples or frame_time.MIN_SAMPLES
+    except HairjaxError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    host_devices()
+    import tempfile
+
+    import jax
+
+    with tempfile.TemporaryDirectory() as tmp:
+        runner = Runner(spec, RenderCache(Path(args.cache or tmp)), log=log)
+        rows = []
+        for scene in scenes:
+            rows += measure(runner, scene, rates, times=not args.no_times,
+                            frame_samples=frame_samples, log=log)
+    spec_path = Path(args.spec).resolve()
+    result = {"command": "python -m hairjax.bench.cone_budget " + " ".join(
+        argv if argv is not None else sys.argv[1:]), "commit": git_commit(),
+        "date": time.strftime("%Y-%m-%d %H:%M"), "devices": len(jax.devices()),
+        "spec": (spec_path.relative_to(ROOT).as_posix() if spec_path.is_relative_to(ROOT)
+                 else spec_path.name), "preset": preset, "rows": rows,
+        "shares": shares(rows)}
+    md = markdown(result)
+    print(md)
+    if args.md:
+        Path(args.md).write_text(md)
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=1, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

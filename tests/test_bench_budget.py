@@ -1,0 +1,48 @@
+"""The cone's error-budget and padding benchmarks: their arithmetic and their bad-input errors
+(the renders they make are the renderer's own, tested elsewhere)."""
+
+import pytest
+
+from hairjax.bench import cone_budget, tile_padding
+
+
+def _row(scene, rate, setting, rms, flip, seconds):
+    return {"scene": scene, "rate": rate, "setting": setting,
+            "errors": {"rms": rms, "flip": flip, "ssim": 0.9}, "seconds": seconds}
+
+
+def test_a_share_is_the_error_a_swap_removes_over_the_paper_cones_error_above_the_floor():
+    rows = [_row("s", None, "reference frame 1 (floor)", 1.0, 0.02, 10.0),
+            _row("s", 1, "paper cone (rays5)", 3.0, 0.06, 4.0),
+            _row("s", 1, "coverage exact", 2.0, 0.05, 6.0),
+            _row("s", 1, "all exact", 1.5, 0.03, 8.0),
+            _row("s", 1, "visibility exact", 3.5, 0.06, None)]  # a swap that makes it worse
+    got = {s["setting"]: s for s in cone_budget.shares(rows)}
+    assert set(got) == {"coverage exact", "all exact", "visibility exact"}
+    assert got["coverage exact"]["share"] == pytest.approx({"rms": 0.5, "flip": 0.25})
+    assert got["coverage exact"]["cost"] == pytest.approx(1.5)
+    assert got["all exact"]["share"] == pytest.approx({"rms": 0.75, "flip": 0.75})
+    assert got["visibility exact"]["share"]["rms"] == pytest.approx(-0.25)
+    assert got["visibility exact"]["cost"] is None  # untimed
+    md = cone_budget.markdown({"command": "c", "commit": "x", "date": "d", "devices": 2,
+                               "spec": "t.toml", "preset": "cpu", "rows": rows,
+                               "shares": cone_budget.shares(rows)})
+    assert "| s | 1x1 | coverage exact | 2.000 | 0.0500 | 50% | 25% | 6.0 | 1.50x |" in md
+    assert "| s | — | reference frame 1 (floor) |" in md
+    # the swaps are settings the renderer has, and "all exact" holds every one of them
+    assert cone_budget.EXACT == {"coverage": "analytic", "coverage_rule": False,
+                                 "composite": "mask", "cutoff": "exact", "fragments": 32,
+                                 "at_nodes": 32, "cone_points": "chord"}
+
+
+@pytest.mark.parametrize(("bench", "argv", "msg"), [
+    (cone_budget, ["--rates", "0"], "--rates '0': each in 1..16"),
+    (cone_budget, ["--rates", "x"], "--rates 'x': comma-separated integers"),
+    (cone_budget, ["--scenes", "nope"], "nope"),
+    (tile_padding, ["--repeats", "0"], "--repeats 0: must be >= 1"),
+    (tile_padding, ["--scene", "nope"], "--scene nope: not a scene of"),
+])
+def test_bad_arguments_are_one_line_and_exit_2(capsys, bench, argv, msg):
+    assert bench.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and msg in err and "\n" not in err
