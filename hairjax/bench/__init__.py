@@ -2,6 +2,7 @@
 
     bvh             BVH build time per phase, and its SAH cost, per scene
     cone            cone tracer vs the stochastic reference: time, RMS, equivalent rate
+    cone_budget     the cone's error budget: each approximation swapped for its exact one
     extremes_report every extreme case of the oracle suite, with its largest error
     first_render    ``hairjax render`` timed in fresh processes, cold and warm XLA cache
     frame_time      the whole-frame time estimate of the tables against every pixel rendered
@@ -14,6 +15,7 @@
     shadow_visits   where a shadow ray's node visits go, by tree depth and leaf box
     shadow_walk     the shadow-ray walk with and without its leaf AABB gate, per scene
     shadows         deep-opacity shadows vs shadow rays: time and RMS
+    tile_padding    a render in the shared tile of its method's top rate vs its own tiles
     windows         a window sample's error estimate against the whole frame's
 
 Each ``main(argv)`` returns an exit status (2 and a one-line message for bad input). Importing
