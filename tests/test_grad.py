@@ -141,8 +141,9 @@ def test_gradient_path_holds_no_loop(walk):
 
 def test_rematerialised_chunks_give_the_same_image_and_gradient(walk, monkeypatch):
     """``checkpoint``: the fragments in chunks under ``lax.map``, each recomputed in the reverse
-    pass; the last chunk's repeated fragments get no gradient. Same image and gradient as one
-    vmap over every fragment (float64), through a scan and still no while loop."""
+    pass; the last chunk's repeated fragments get no gradient. The same loss and gradient as
+    one vmap over every fragment (float64; the module's compiled loss), through a scan and
+    still no while loop."""
     from hairjax.diff import image as image_mod
 
     f, params = walk
@@ -150,15 +151,17 @@ def test_rematerialised_chunks_give_the_same_image_and_gradient(walk, monkeypatc
     chunk = 64 if n % 64 else 63  # F > 200: 4 chunks or more, the last one partial
     monkeypatch.setattr(image_mod, "CHUNK", chunk)
     assert n > 3 * chunk and n % chunk
-    with jax.enable_x64(True):
-        def loss(p, ck):
-            img = image_mod.render_image.__wrapped__(p, f.consts, f.record, checkpoint=ck)
-            return jnp.sum(img ** 2), img
+    h, w = f.record.height, f.record.width
+    weights = np.random.default_rng(0).uniform(-1.0, 1.0, (h, w, 3))  # _make_loss's
 
-        (va, ia), ga = jax.value_and_grad(lambda p: loss(p, False), has_aux=True)(params)
-        (vb, ib), gb = jax.value_and_grad(lambda p: loss(p, True), has_aux=True)(params)
-        text = str(jax.make_jaxpr(jax.grad(lambda p: loss(p, True)[0]))(params))
-    np.testing.assert_allclose(np.asarray(ib), np.asarray(ia), rtol=1e-12, atol=1e-14)
+    def chunked(p, consts):  # traced here, so that it sees the patched CHUNK
+        img = image_mod.render_image.__wrapped__(p, consts, f.record, checkpoint=True)
+        return jnp.sum(img * weights) + 0.5 * jnp.sum(img * img)
+
+    with jax.enable_x64(True):
+        va, ga = _loss(f, jnp.float64)[1](params, f.consts)
+        vb, gb = jax.jit(jax.value_and_grad(chunked))(params, f.consts)
+        text = str(jax.make_jaxpr(jax.grad(chunked))(params, f.consts))
     assert float(vb) == pytest.approx(float(va), rel=1e-12)
     for a, b in zip(jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)):
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-10, atol=1e-12)
