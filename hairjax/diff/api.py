@@ -59,7 +59,7 @@ class Differentiable:
     """The image as a function of ``Params``, the forward walk's ``Record`` bound.
 
     A pytree (its constants and record are the leaves), so it can be an argument of a jitted
-    loss. ``checkpoint``: ``render_image``'s rematerialisation of each fragment (off).
+    loss. ``checkpoint``: ``render_image``'s rematerialised chunks of fragments (on).
     """
 
     def __init__(self, static: _Static, consts: Constants, rec: Record):
@@ -108,7 +108,7 @@ def scene_at(cfg, segments, consts: Constants, params: Params):
     return seg, Prims.from_segments(seg), lights
 
 
-def differentiable(cfg, dtype=jnp.float32, checkpoint=False):
+def differentiable(cfg, dtype=jnp.float32, checkpoint=True):
     """``(f, params)``: the image of ``cfg`` as ``f(params) -> [H, W, 3]`` and the config's own
     ``Params`` (of ``dtype``). The walk runs in float32 whatever ``jax_enable_x64`` says;
     float64 params are made with x64 enabled, and ``f`` must then be called with it enabled
