@@ -63,3 +63,37 @@ def parse_jobs(text: str, known) -> list[str]:
         raise ConfigError(f"--jobs: unknown job {bad[0] if bad else text!r} "
                           f"(known: {', '.join(known)})")
     return names
+
+
+def result_header(name: str, argv, **fields) -> dict:
+    """The fields every benchmark's result starts with: the command that made it (``python -m
+    hairjax.bench.NAME`` and its arguments), the git commit, the date and the device count."""
+    import sys
+    import time
+
+    import jax
+
+    from hairjax.experiments.experiment import git_commit
+
+    args = argv if argv is not None else sys.argv[1:]
+    return {"command": f"python -m hairjax.bench.{name} " + " ".join(args),
+            "commit": git_commit(), "date": time.strftime("%Y-%m-%d %H:%M"),
+            "devices": len(jax.devices()), **fields}
+
+
+def repo_path(path) -> str:
+    """``path`` relative to the checkout (posix), or its file name outside it: results name no
+    machine's folders."""
+    p = Path(path).resolve()
+    return p.relative_to(ROOT).as_posix() if p.is_relative_to(ROOT) else p.name
+
+
+def publish(result: dict, md: str, md_path=None, json_path=None) -> None:
+    """Print a benchmark's markdown and write it and its result's JSON where asked."""
+    import json
+
+    print(md)
+    if md_path:
+        Path(md_path).write_text(md)
+    if json_path:
+        Path(json_path).write_text(json.dumps(result, indent=1, default=str))

@@ -22,16 +22,13 @@ left when everything else is exact.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-import time
 from pathlib import Path
 
-from hairjax.bench import ROOT, host_devices, parse_jobs
+from hairjax.bench import ROOT, host_devices, parse_jobs, publish, repo_path, result_header
 from hairjax.errors import ConfigError, HairjaxError
 from hairjax.experiments import frame_time
 from hairjax.experiments.cache import RenderCache
-from hairjax.experiments.experiment import git_commit
 from hairjax.experiments.metrics import error_metrics
 from hairjax.experiments.runner import Runner, timed_frame
 from hairjax.experiments.spec import load_spec
@@ -180,7 +177,6 @@ def main(argv=None) -> int:
     host_devices()
     import tempfile
 
-    import jax
 
     with tempfile.TemporaryDirectory() as tmp:
         runner = Runner(spec, RenderCache(Path(args.cache or tmp)), log=log)
@@ -188,19 +184,9 @@ def main(argv=None) -> int:
         for scene in scenes:
             rows += measure(runner, scene, rates, times=not args.no_times,
                             frame_samples=frame_samples, log=log)
-    spec_path = Path(args.spec).resolve()
-    result = {"command": "python -m hairjax.bench.cone_budget " + " ".join(
-        argv if argv is not None else sys.argv[1:]), "commit": git_commit(),
-        "date": time.strftime("%Y-%m-%d %H:%M"), "devices": len(jax.devices()),
-        "spec": (spec_path.relative_to(ROOT).as_posix() if spec_path.is_relative_to(ROOT)
-                 else spec_path.name), "preset": preset, "rows": rows,
-        "shares": shares(rows)}
-    md = markdown(result)
-    print(md)
-    if args.md:
-        Path(args.md).write_text(md)
-    if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=1, default=str))
+    result = result_header("cone_budget", argv, spec=repo_path(args.spec), preset=preset,
+                           rows=rows, shares=shares(rows))
+    publish(result, markdown(result), args.md, args.json)
     return 0
 
 

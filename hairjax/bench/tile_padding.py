@@ -18,17 +18,14 @@ of each (compiling); the medians of ``--repeats`` pass times are compared.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
-import time
 from pathlib import Path
 
-from hairjax.bench import ROOT, host_devices
+from hairjax.bench import ROOT, host_devices, publish, repo_path, result_header
 from hairjax.errors import ConfigError, HairjaxError
 from hairjax.experiments import frame_time
 from hairjax.experiments.cache import RenderCache
-from hairjax.experiments.experiment import git_commit
 from hairjax.experiments.runner import Runner
 from hairjax.experiments.spec import load_spec
 from hairjax.renderer import driver
@@ -127,25 +124,14 @@ def main(argv=None) -> int:
     host_devices()
     import tempfile
 
-    import jax
 
     with tempfile.TemporaryDirectory() as tmp:
         runner = Runner(spec, RenderCache(Path(tmp)), log=log)
         rows = measure(runner, scene, rate=1, repeats=args.repeats, min_samples=min_samples,
                        log=log)
-    spec_path = Path(args.spec).resolve()
-    result = {"command": "python -m hairjax.bench.tile_padding " + " ".join(
-        argv if argv is not None else sys.argv[1:]), "commit": git_commit(),
-        "date": time.strftime("%Y-%m-%d %H:%M"), "devices": len(jax.devices()),
-        "spec": (spec_path.relative_to(ROOT).as_posix() if spec_path.is_relative_to(ROOT)
-                 else spec_path.name), "preset": preset, "scene": scene,
-        "repeats": args.repeats, "rows": rows}
-    md = markdown(result)
-    print(md)
-    if args.md:
-        Path(args.md).write_text(md)
-    if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=1))
+    result = result_header("tile_padding", argv, spec=repo_path(args.spec), preset=preset,
+                           scene=scene, repeats=args.repeats, rows=rows)
+    publish(result, markdown(result), args.md, args.json)
     return 0
 
 
