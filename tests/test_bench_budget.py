@@ -46,3 +46,31 @@ def test_bad_arguments_are_one_line_and_exit_2(capsys, bench, argv, msg):
     assert bench.main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and msg in err and "\n" not in err
+
+
+def test_a_swap_that_needs_another_is_measured_from_that_swaps_render():
+    names = dict(cone_budget.settings())
+    # the chord exists only with the analytic coverage: its render has both, its share is
+    # measured from the analytic coverage's render, and "all but coverage" leaves it out
+    assert names["shading points exact"] == {"coverage": "analytic", "cone_points": "chord"}
+    assert cone_budget.baseline("shading points exact") == "coverage exact"
+    assert cone_budget.baseline("coverage exact") == "paper cone (rays5)"
+    assert "cone_points" not in names["all exact but coverage"]
+    assert "coverage" not in names["all exact but coverage"]
+    assert names["all exact but shading points"]["coverage"] == "analytic"
+    assert len(names) == 1 + 2 * len(cone_budget.SWAPS) + 1
+    rows = [_row("s", None, "reference frame 1 (floor)", 1.0, 0.02, None),
+            _row("s", 2, "paper cone (rays5)", 3.0, 0.06, None),
+            _row("s", 2, "coverage exact", 2.0, 0.05, None),
+            _row("s", 2, "shading points exact", 1.5, 0.05, None)]
+    got = {s["setting"]: s for s in cone_budget.shares(rows)}
+    assert got["shading points exact"]["share"] == pytest.approx({"rms": 0.25, "flip": 0.0})
+
+
+def test_an_all_but_rows_share_is_the_error_its_component_adds_to_all_exact():
+    rows = [_row("s", None, "reference frame 1 (floor)", 1.0, 0.02, None),
+            _row("s", 1, "paper cone (rays5)", 3.0, 0.06, None),
+            _row("s", 1, "all exact", 1.5, 0.03, None),
+            _row("s", 1, "all exact but visibility", 2.5, 0.04, None)]
+    got = {s["setting"]: s for s in cone_budget.shares(rows)}
+    assert got["all exact but visibility"]["share"] == pytest.approx({"rms": 0.5, "flip": 0.25})

@@ -1,7 +1,7 @@
 """Where the cone's error comes from: each approximation swapped for its exact counterpart.
 
     python -m hairjax.bench.cone_budget [--scenes straight_real,curly,wavy_thin] [--rates 1,2,4]
-        [--md out.md] [--json out.json] [--cache DIR] [--no-times]
+        [--md out.md] [--json out.json] [--cache DIR] [--no-times] [--images maps.npz]
     python -m hairjax.bench.cone_budget --quick     # the ci preset's thinned scene, seconds
 
 A cone carries approximations a stochastic ray does not. Starting from the paper's cone (rays5,
@@ -25,6 +25,8 @@ import argparse
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from hairjax.bench import ROOT, host_devices, parse_jobs, publish, repo_path, result_header
 from hairjax.errors import ConfigError, HairjaxError
 from hairjax.experiments import frame_time
@@ -36,16 +38,48 @@ from hairjax.renderer import driver
 
 SPEC = ROOT / "configs" / "experiments" / "table2.toml"
 
-# component -> (what the paper's cone does, render settings of the exact counterpart)
+# component -> (what the paper's cone does, render settings of the exact counterpart, the
+# component whose exact counterpart it needs). The chord's shading points exist only with the
+# analytic coverage (``traverse/cone.py``), so that swap is measured on top of the exact
+# coverage and its share is the error it removes from that render's.
 SWAPS = {
-    "coverage": ("5-ray area estimate", {"coverage": "analytic"}),
-    "coverage rule": ("coverage <= 0.3 dropped", {"coverage_rule": False}),
-    "visibility": ("coverage as AT alpha", {"composite": "mask"}),
+    "coverage": ("5-ray area estimate", {"coverage": "analytic"}, None),
+    "coverage rule": ("coverage <= 0.3 dropped", {"coverage_rule": False}, None),
+    "visibility": ("coverage as AT alpha", {"composite": "mask"}, None),
     "fragment list": ("paper cut-off, 8 fragments, 8 AT nodes",
-                      {"cutoff": "exact", "fragments": 32, "at_nodes": 32}),
-    "shading points": ("spiral rays' hits", {"cone_points": "chord"}),
+                      {"cutoff": "exact", "fragments": 32, "at_nodes": 32}, None),
+    "shading points": ("spiral rays' hits", {"cone_points": "chord"}, "coverage"),
 }
-EXACT = {k: v for _, (_, s) in SWAPS.items() for k, v in s.items()}
+EXACT = {k: v for _, (_, s, _) in SWAPS.items() for k, v in s.items()}
+
+
+def swap_settings(component: str) -> dict:
+    """The render settings of ``component`` exact, with those of the swap it needs."""
+    _, own, base = SWAPS[component]
+    return {**(swap_settings(base) if base else {}), **own}
+
+
+def all_but(component: str) -> dict:
+    """Every swap exact except ``component`` and the swaps that need it."""
+    drop = {c for c, (_, _, b) in SWAPS.items() if c == component or b == component}
+    return {k: v for c in SWAPS if c not in drop for k, v in SWAPS[c][1].items()}
+
+
+def settings() -> list[tuple[str, dict]]:
+    """(name, swap) of one rate's renders: the paper cone, each swap, all, all but each."""
+    out = [("paper cone (rays5)", {})]
+    out += [(f"{c} exact", swap_settings(c)) for c in SWAPS]
+    out.append(("all exact", EXACT))
+    out += [(f"all exact but {c}", all_but(c)) for c in SWAPS]
+    return out
+
+
+def baseline(setting: str) -> str:
+    """The row a setting's share is measured from: the paper cone, or for a swap that needs
+    another, that other swap's row."""
+    c = setting.removesuffix(" exact")
+    base = SWAPS[c][2] if c in SWAPS else None
+    return f"{base} exact" if base else "paper cone (rays5)"
 
 
 def _errors(ref, res, wins) -> dict:
@@ -53,12 +87,18 @@ def _errors(ref, res, wins) -> dict:
     return error_metrics(ref, img, wins)
 
 
-def measure(runner: Runner, scene: str, rates, *, times: bool, frame_samples: int, log):
-    """Rows of one scene: per rate, the paper cone, each swap, all swaps; and the floor."""
+def measure(runner: Runner, scene: str, rates, *, times: bool, frame_samples: int, log,
+            images=None):
+    """Rows of one scene: per rate, the paper cone, each swap, all swaps; and the floor.
+    ``images``, a dict, collects each render's window mosaic [H, W, 3] under
+    "scene/rate/setting" (rate 0: the references), for FLIP maps drawn afterwards."""
     s = runner.spec
     bvh = s.bvh[0]
     refs = [runner.render(scene, bvh, "ray", s.reference_rate, frame=i) for i in range(2)]
     ref = refs[0].image
+    if images is not None:
+        for i, r in enumerate(refs):
+            images[f"{scene}/0/reference frame {i}"] = np.asarray(r.image, np.float32)
     floor = error_metrics(ref, refs[1].image, runner.windows)
     prepared = runner.prepared(scene, bvh)
     ids = runner.windows.pixel_ids()
@@ -66,13 +106,12 @@ def measure(runner: Runner, scene: str, rates, *, times: bool, frame_samples: in
              "errors": floor, "seconds": refs[1].seconds if times else None}]
     for rate in rates:
         paper = runner.config(scene, bvh, "cone", rate, "rays5")
-        settings = [("paper cone (rays5)", {})] + [(f"{k} exact", v) for k, (_, v) in SWAPS.items()]
-        settings.append(("all exact", EXACT))
-        settings += [(f"all exact but {k}", {x: y for x, y in EXACT.items() if x not in v})
-                     for k, (_, v) in SWAPS.items()]
-        for name, swap in settings:
+        for name, swap in settings():
             cfg = paper.with_render(**swap) if swap else paper
             res = driver.render(cfg, prepared, pixels=ids)
+            if images is not None:
+                images[f"{scene}/{rate}/{name}"] = np.asarray(runner.windows.mosaic(res.image),
+                                                              np.float32)
             row = {"scene": scene, "rate": rate, "setting": name, "swap": swap,
                    "errors": _errors(ref, res, runner.windows), "seconds": None}
             if times:
@@ -87,8 +126,10 @@ def measure(runner: Runner, scene: str, rates, *, times: bool, frame_samples: in
 
 
 def shares(rows) -> list[dict]:
-    """Per scene and rate, each component's share: the paper cone's error minus the error with
-    that one component exact, over the paper cone's error above the floor (RMS and FLIP)."""
+    """Per scene and rate, each component's share: its baseline's error (the paper cone's, see
+    ``baseline``) minus the error with that component exact, over the paper cone's error above
+    the floor (RMS and FLIP). An "all exact but X" row's share is the error X adds to the
+    all-exact render's, over the same. Cost is over the paper cone's seconds."""
     out = []
     floor = {r["scene"]: r["errors"] for r in rows if r["rate"] is None}
     for r in rows:
@@ -96,10 +137,19 @@ def shares(rows) -> list[dict]:
             continue
         paper = next(p for p in rows if p["scene"] == r["scene"] and p["rate"] == r["rate"]
                      and p["setting"] == "paper cone (rays5)")
+        base = next(p for p in rows if p["scene"] == r["scene"] and p["rate"] == r["rate"]
+                    and p["setting"] == baseline(r["setting"]))
+        exact = next((p for p in rows if p["scene"] == r["scene"] and p["rate"] == r["rate"]
+                      and p["setting"] == "all exact"), None)
         d = {}
         for m in ("rms", "flip"):
             above = paper["errors"][m] - floor[r["scene"]][m]
-            d[m] = (paper["errors"][m] - r["errors"][m]) / above if above > 0 else None
+            if r["setting"].startswith("all exact but "):
+                # the error the component adds when everything else is exact
+                d[m] = ((r["errors"][m] - exact["errors"][m]) / above
+                        if above > 0 and exact else None)
+            else:
+                d[m] = (base["errors"][m] - r["errors"][m]) / above if above > 0 else None
         cost = (r["seconds"] / paper["seconds"] if r["seconds"] and paper["seconds"]
                 else None)
         out.append({"scene": r["scene"], "rate": r["rate"], "setting": r["setting"],
@@ -114,15 +164,17 @@ def markdown(result) -> str:
         (f"`{result['command']}` at {result['commit']}, {result['date']}, {result['devices']} "
          f"host device(s); windows and reference of {result['spec']} (preset "
          f"{result['preset']}). Errors against reference frame 0 over the counted pixels; "
-         "share = (paper cone's error - error with the swap) / (paper cone's error - the "
-         "floor, reference frame 1's error); cost = whole-frame seconds over the paper cone's "
+         "share = (baseline's error - error with the swap) / (paper cone's error - the "
+         "floor, reference frame 1's error), the baseline being the paper cone, or the swap a "
+         "swap needs; cost = whole-frame seconds over the paper cone's "
          "(`experiments/frame_time.py`). Written by `python -m hairjax.bench.cone_budget`."),
         "",
         "| component | the paper's cone | exact counterpart |",
         "|---|---|---|",
     ]
-    for k, (paper, swap) in SWAPS.items():
-        lines.append(f"| {k} | {paper} | {', '.join(f'`{a} = {b!r}`' for a, b in swap.items())} |")
+    for k, (paper, swap, base) in SWAPS.items():
+        lines.append(f"| {k} | {paper} | {', '.join(f'`{a} = {b!r}`' for a, b in swap.items())}"
+                     + (f" (on top of {base} exact)" if base else "") + " |")
     lines += ["", ("| scene | rate | setting | RMS % | FLIP | RMS share | FLIP share | "
                    "s / frame | cost |"), "|---|---:|---|---:|---:|---:|---:|---:|---:|"]
     sh = {(s["scene"], s["rate"], s["setting"]): s for s in result["shares"]}
@@ -151,6 +203,7 @@ def main(argv=None) -> int:
                     "a temporary folder)")
     ap.add_argument("--no-times", action="store_true", help="errors only: no whole-frame times")
     ap.add_argument("--quick", action="store_true", help="the ci preset's scene, rates 1,2")
+    ap.add_argument("--images", default=None, help="an .npz of every render's window mosaic")
     ap.add_argument("--md", default=None)
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
@@ -180,10 +233,12 @@ def main(argv=None) -> int:
 
     with tempfile.TemporaryDirectory() as tmp:
         runner = Runner(spec, RenderCache(Path(args.cache or tmp)), log=log)
-        rows = []
+        rows, images = [], ({} if args.images else None)
         for scene in scenes:
             rows += measure(runner, scene, rates, times=not args.no_times,
-                            frame_samples=frame_samples, log=log)
+                            frame_samples=frame_samples, log=log, images=images)
+    if args.images:
+        np.savez_compressed(args.images, **images)
     result = result_header("cone_budget", argv, spec=repo_path(args.spec), preset=preset,
                            rows=rows, shares=shares(rows))
     publish(result, markdown(result), args.md, args.json)
