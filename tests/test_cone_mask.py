@@ -45,11 +45,26 @@ def test_chord_points_same_fragment_as_spiral_and_on_the_visible_surface():
     np.testing.assert_allclose(np.asarray(ch.depth)[hit], t[hit].min(1), rtol=1e-6)
 
 
-def test_chord_points_split_the_covered_stretch_evenly():
-    """A long hair across the disc, perpendicular to the axis, at offset |off| <= r from it: the
-    band's line through the axis crosses the disc over [-R, R], so the k = 4 points sit at
-    u = (-3/4, -1/4, 1/4, 3/4) R along the hair from its closest point to the axis. Narrower
-    stretches (a hair ending inside the disc, or passing off-centre) are split evenly too."""
+def _disc_uv(args, ch):
+    """Each chord point's (u, v) in the disc frame (float64): u along the hair from its closest
+    point to the axis, v across it (the band's direction d x w), both from the cone axis."""
+    o, d, p0, p1 = (args[i].astype(np.float64) for i in (0, 1, 4, 5))
+    w = unit(p1 - p0)
+    nh = unit(np.cross(d, w))
+    p = np.stack([np.asarray(x) for x in (ch.px, ch.py, ch.pz)], -1)
+    v = np.sum((p - o[:, None]) * nh[:, None], -1)
+    v_off = np.sum((p0 - o) * nh, -1)
+    return p, w, v, v_off
+
+
+def test_chord_points_spread_along_and_across_the_covered_part():
+    """A long hair across the disc, perpendicular to the axis, at offset |off| <= r: the band
+    v in [off - r, off + r] (clipped to the disc) is split into k = 4 equal strips, one point
+    on each (across the hair: ``_lateral_fractions``), and point i sits at the fraction
+    (i + 1/2) / 4 of the chord the disc cuts along its strip's line, |u| <= sqrt(R^2 - v^2).
+    Why both: shadows of neighbouring hairs fall as stripes along a straight hair, so points
+    along one line of it (an earlier placement) saw one stripe or none for the whole fragment,
+    a per-strand bias that no rate removed."""
     rng = np.random.default_rng(12)
     n = 64
     tau, tan_a = 100.0, 0.01
@@ -58,26 +73,39 @@ def test_chord_points_split_the_covered_stretch_evenly():
     off = rng.uniform(-1, 1, n) * r
     args = cases(rng, n, off, r, tau=tau, tan_a=tan_a)
     ch = CHORD(*args)
-    o, d, p0, p1 = (args[i].astype(np.float64) for i in (0, 1, 4, 5))
-    w = unit(p1 - p0)
-    p = np.stack([np.asarray(x) for x in (ch.px, ch.py, ch.pz)], -1)
+    o, d, p0 = (args[i].astype(np.float64) for i in (0, 1, 4))
+    p, w, v, v_off = _disc_uv(args, ch)
+    v_lo, v_hi = np.maximum(v_off - r, -big_r), np.minimum(v_off + r, big_r)
+    lat = np.sort((v - v_lo[:, None]) / (v_hi - v_lo)[:, None], axis=1)
+    np.testing.assert_allclose(lat, np.broadcast_to([0.125, 0.375, 0.625, 0.875], (n, 4)),
+                               atol=2e-3)
     closest = p0 + np.sum((o + tau * d - p0) * w, -1, keepdims=True) * w
     u = np.sum((p - closest[:, None]) * w[:, None], -1)
-    np.testing.assert_allclose(u / big_r, np.broadcast_to([-0.75, -0.25, 0.25, 0.75], (n, 4)),
-                               atol=2e-3)
-    # a hair ending at the axis: its stretch is [0, R], points at (1/8, 3/8, 5/8, 7/8) R
+    h = np.sqrt(big_r**2 - v**2)
+    np.testing.assert_allclose(u / h, np.broadcast_to([-0.75, -0.25, 0.25, 0.75], (n, 4)),
+                               atol=5e-3)
+    # neighbours along the hair are not neighbours across it
+    order = np.argsort(v, axis=1)
+    assert np.all(np.abs(np.diff(order, axis=1)) >= 1) and not np.all(order == np.arange(4))
+    # a hair ending at the axis: along, its stretch is [0, sqrt(R^2 - v^2)] on each strip
     args = cases(rng, n, np.zeros(n), r, tau=tau, tan_a=tan_a, s0=0.0, s1=4.0)
     ch = CHORD(*args)
+    _, _, v, _ = _disc_uv(args, ch)
     s = np.asarray(ch.u) * 4.0  # segment parameter from p0 = the axis
-    np.testing.assert_allclose(s / big_r, np.broadcast_to([1, 3, 5, 7], (n, 4)) / 8, atol=2e-3)
-    # off-centre: half-chord sqrt(R^2 - (|off| - r)^2)
-    off = rng.uniform(0.3, 0.9, n) * big_r
+    h = np.sqrt(big_r**2 - v**2)
+    np.testing.assert_allclose(s / h, np.broadcast_to([1, 3, 5, 7], (n, 4)) / 8, atol=3e-3)
+    # off-centre, the band clipped by the rim on one side
+    off = rng.uniform(0.3, 0.95, n) * big_r
     r = 0.1 * big_r * np.ones(n)
     args = cases(rng, n, off, r, tau=tau, tan_a=tan_a)
     ch = CHORD(*args)
+    _, _, v, v_off = _disc_uv(args, ch)
+    assert np.all(np.abs(v) <= big_r * (1 + 1e-4))
+    assert np.all(np.abs(v - v_off[:, None]) <= r[:, None] * (1 + 1e-4))
     s = np.asarray(ch.u) * 8.0 - 4.0
-    h = np.sqrt(big_r**2 - (off - r) ** 2)
-    np.testing.assert_allclose(s[:, 3] - s[:, 0], 1.5 * h, rtol=2e-3)
+    h = np.sqrt(big_r**2 - v**2)
+    np.testing.assert_allclose(s / h, np.broadcast_to([-0.75, -0.25, 0.25, 0.75], (n, 4)),
+                               atol=5e-3)
 
 
 def test_chord_end_on_hair_is_shaded_at_its_cap():

@@ -168,8 +168,9 @@ class RenderConfig:
                              "(hits + 0.2) / 5")
     shading_points: int = _f(4, choice(3, 4), "hit points shaded per cone fragment")
     cone_points: str = _f("spiral", choice("spiral", "chord"), "where a cone fragment is "
-                          "shaded: at the spiral rays' hits (the paper's), or spread evenly along "
-                          "the covered stretch of hair (analytic coverage only)")
+                          "shaded: at the spiral rays' hits (the paper's), or spread over the "
+                          "covered part of the hair, along and across it (analytic coverage "
+                          "only)")
     composite: str = _f("at", choice("at", "mask"), "cone: each fragment's visibility from the "
                         "adaptive-transparency curve (the paper's), or from a 32-point coverage "
                         "mask of the cone's disc (who hides whom), scaled to AT's alpha")

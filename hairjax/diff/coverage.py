@@ -18,7 +18,7 @@ import math
 import jax.numpy as jnp
 
 from hairjax.geometry.cone import Cone, cone_radius_at
-from hairjax.geometry.coverage import _SIN2_PARALLEL, disc_rect_fraction
+from hairjax.geometry.coverage import _SIN2_PARALLEL, _lateral_fractions, disc_rect_fraction
 from hairjax.geometry.cylinder import cross3, dot3, sub3
 from hairjax.geometry.obb import onb
 
@@ -79,9 +79,13 @@ def chord_coverage(cone: Cone, p0, p1, r, end0, end1, k: int):
     frac = disc_rect_fraction(lo_u, hi_u, v_off - r, v_off + r, big_r)
     frac = jnp.where(seg_ok & (r > 0), frac, 0.0)
 
-    # chord points (geometry.coverage._chord_points): k midpoints of the covered stretch
+    # chord points (geometry.coverage._chord_points): k points spread along and across the
+    # covered part of the band
     v_n = jnp.clip(0.0, v_off - r, v_off + r)
-    h = safe_sqrt((big_r - v_n) * (big_r + v_n))
+    v_lo, v_hi = jnp.maximum(v_off - r, -big_r), jnp.minimum(v_off + r, big_r)
+    lat = jnp.asarray(_lateral_fractions(k), jnp.result_type(v_lo))
+    vi = jnp.where(v_lo <= v_hi, v_lo + lat * (v_hi - v_lo), v_n)  # [k]
+    h = safe_sqrt((big_r - vi) * (big_r + vi))
     seg_lo, seg_hi = u0, u0 + span
     lo, hi = jnp.maximum(-h, seg_lo), jnp.minimum(h, seg_hi)
     empty = lo > hi
@@ -93,9 +97,16 @@ def chord_coverage(cone: Cone, p0, p1, r, end0, end1, k: int):
     axis = tuple(p0[i] + s * w[i] for i in range(3))
     e = tuple(o[i] - axis[i] for i in range(3))
     ew = dot3(e, w)
-    n, n_len, _ = safe_normalize3(tuple(e[i] - ew * w[i] for i in range(3)))
+    _, n_len, _ = safe_normalize3(tuple(e[i] - ew * w[i] for i in range(3)))
     good = ~par & (n_len > 1e-6 * jnp.abs(ew))
     cap_n = jnp.where(b >= 0, -1.0, 1.0)
-    n = tuple(jnp.where(good, n[i], cap_n * w[i]) for i in range(3))
+    # The point at lateral offset vi - v_off = r sin(theta) across the hair, on the side facing
+    # the apex: c + r (sin(theta) nh + cos(theta) q), q = -(d - (d.w) w) / |d x w| (unit,
+    # perpendicular to w and nh), so its disc-frame v is exactly vi.
+    sin_t = jnp.clip((vi - v_off) / jnp.where(r > 0, r, 1.0), -1.0, 1.0)
+    cos_t = safe_sqrt(1.0 - sin_t * sin_t)
+    bd, inv_sa = b, 1.0 / jnp.where(par, 1.0, sa)
+    lift = tuple(sin_t * nh[i] - cos_t * (d[i] - bd * w[i]) * inv_sa for i in range(3))
+    n = tuple(jnp.where(good, lift[i], cap_n * w[i]) for i in range(3))
     rr = jnp.where(good, r, 0.0)
     return frac, tuple(axis[i] + rr * n[i] for i in range(3))

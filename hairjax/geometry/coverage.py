@@ -301,7 +301,7 @@ def cone_coverage_analytic(cone: Cone, p0, p1, r, tmin, tmax, k=4, end0=False, e
     Shading points (``points``, static): "spiral", the spiral rays' hits (as rays5); when none
     hits but f > 0 (a thin hair between the rays), slot 0 holds the axis ray's hit if it has one,
     else the point of the cylinder surface nearest the cone axis (normal facing the axis).
-    "chord": all k slots, spread evenly along the covered part of the hair (``_chord_points``);
+    "chord": all k slots, spread along and across the covered part of the hair (``_chord_points``);
     no spiral ray is traced and ``hits`` is 0.
     Returns a ``ConeHit``; ``hit`` = f > COVERAGE_MIN with tau_c in [tmin, tmax].
     """
@@ -312,7 +312,7 @@ def cone_coverage_analytic(cone: Cone, p0, p1, r, tmin, tmax, k=4, end0=False, e
     frac = disc_rect_fraction(lo_u, hi_u, v_off - r, v_off + r, big_r)
     hit = seg_ok & (r > 0) & (tau_c >= tmin) & (tau_c <= tmax) & (frac > COVERAGE_MIN)
     if points == "chord":
-        vals = _chord_points(cone, p0, w, length, r, u0, sa, v_off, big_r, par, s_c, k)
+        vals = _chord_points(cone, p0, w, length, r, u0, sa, v_off, big_r, par, s_c, nh, k)
         valid = hit & jnp.ones((k,), bool)
         return _pack(hit, jnp.int32(0), frac, jnp.min(vals[0]), valid, vals, tmax)
     if points != "spiral":
@@ -351,27 +351,45 @@ def cone_coverage_analytic(cone: Cone, p0, p1, r, tmin, tmax, k=4, end0=False, e
     return _pack(hit, hits, frac, depth, valid, vals, tmax)
 
 
-def _chord_points(cone: Cone, p0, w, length, r, u0, sa, v_off, big_r, par, s_c, k):
-    """k shading points spread along the part of the hair the cone's disc covers.
+def _lateral_fractions(k: int) -> np.ndarray:
+    """``[k]`` fractions across the band, one per chord point, a Latin-hypercube pairing with
+    the along-strand fractions (i + 0.5) / k: point i takes the rank of frac(i / phi) among
+    them (k = 4: 0.125, 0.625, 0.375, 0.875), so neighbours along the hair sit far apart
+    across it."""
+    g = np.mod(np.arange(k) * (0.5 * (math.sqrt(5.0) - 1.0)), 1.0)
+    rank = np.argsort(np.argsort(g))
+    return ((rank + 0.5) / k).astype(np.float32)
+
+
+def _chord_points(cone: Cone, p0, w, length, r, u0, sa, v_off, big_r, par, s_c, nh, k):
+    """k shading points spread over the part of the hair the cone's disc covers.
 
     Why: a thin hair covers a narrow band across the disc and often no spiral ray hits it, so
     the spiral placement shades it at one point, and one shadow ray per light then stands for
-    the whole covered stretch, which other hairs' shadows cross at the scale of the footprint.
-    Evenly spaced points along the covered stretch average those shadows as the reference's
-    many rays do.
+    the whole covered part. The shadows other hairs cast on it vary along it at the scale of the
+    footprint and, on a straight groom, mostly across it: a neighbour's shadow is a stripe along
+    the hair. Points spread both ways average those shadows as the reference's many rays do;
+    points along one line of the hair see one stripe or none for the whole fragment (with that
+    placement, straight.hair's analytic 4x4 cone had 6.5x the RMS error of this one against
+    the 16x16 reference: docs/notes/cone-error-budget.md).
 
     In the disc frame (``cone_coverage_analytic``: u along the band, v across, axis at 0) the
-    band's line nearest the axis is v_n = clip(0, v_off - r, v_off + r); it crosses the disc over
-    |u| <= h = sqrt(R^2 - v_n^2), and the segment spans u in [u0, u0 + L sa]. The points sit at
-    the midpoints of k equal parts of the overlap (the segment point nearest the axis when
-    rounding leaves the overlap empty), mapped back to the segment parameter s = (u - u0) / sa,
-    and lifted onto the cylinder surface facing the apex (the visible side). End-on
-    (``par``): every point is the facing cap's centre, s = s_c.
+    band v in [v_off - r, v_off + r], clipped to the disc, is cut into k equal strips across;
+    point i takes strip ``_lateral_fractions(k)[i]``, whose centre line v_i crosses the disc over
+    |u| <= h_i = sqrt(R^2 - v_i^2), and sits at the fraction (i + 1/2) / k of that line's overlap
+    with the segment's span u in [u0, u0 + L sa] (the segment point nearest the axis when
+    rounding leaves it empty), mapped back to s = (u - u0) / sa and lifted onto the cylinder's
+    apex-facing side at lateral offset v_i - v_off. End-on (``par``): every point is the facing
+    cap's centre, s = s_c.
     Returns the ``[k]`` arrays (t, u, px, py, pz, nx, ny, nz) ``_pack`` takes.
     """
     o, d = cone.o, cone.d
+    # lateral positions: the covered band v in [v_off - r, v_off + r] clipped to the disc
     v_n = jnp.clip(0.0, v_off - r, v_off + r)
-    h = jnp.sqrt(jnp.maximum((big_r - v_n) * (big_r + v_n), 0.0))
+    v_lo, v_hi = jnp.maximum(v_off - r, -big_r), jnp.minimum(v_off + r, big_r)
+    lat = jnp.asarray(_lateral_fractions(k))
+    vi = jnp.where(v_lo <= v_hi, v_lo + lat * (v_hi - v_lo), v_n)  # [k]
+    h = jnp.sqrt(jnp.maximum((big_r - vi) * (big_r + vi), 0.0))
     seg_lo, seg_hi = u0, u0 + jnp.where(par, 0.0, length * sa)
     a, b = jnp.maximum(-h, seg_lo), jnp.minimum(h, seg_hi)
     empty = a > b
@@ -383,11 +401,18 @@ def _chord_points(cone: Cone, p0, w, length, r, u0, sa, v_off, big_r, par, s_c, 
     c = tuple(p0[i] + s * w[i] for i in range(3))  # [k] points on the segment axis
     e = tuple(o[i] - c[i] for i in range(3))  # towards the apex
     ew = dot3(e, w)
-    n, n_len, _ = normalize3(tuple(e[i] - ew * w[i] for i in range(3)))
+    _, n_len, _ = normalize3(tuple(e[i] - ew * w[i] for i in range(3)))
     # end-on, or the apex on the segment's line: no side faces the apex, take the cap
     good = ~par & (n_len > 1e-6 * jnp.abs(ew))
     cap_n = jnp.where(dot3(d, w) >= 0, -1.0, 1.0)  # the cap facing the apex
-    n = tuple(jnp.where(good, n[i], cap_n * w[i]) for i in range(3))
+    # The point at lateral offset vi - v_off = r sin(theta) across the hair, on the side facing
+    # the apex: c + r (sin(theta) nh + cos(theta) q), q = -(d - (d.w) w) / |d x w| (unit,
+    # perpendicular to w and nh), so its disc-frame v is exactly vi.
+    sin_t = jnp.clip((vi - v_off) / jnp.where(r > 0, r, 1.0), -1.0, 1.0)
+    cos_t = jnp.sqrt(jnp.maximum(1.0 - sin_t * sin_t, 0.0))
+    bd, inv_sa = dot3(d, w), 1.0 / jnp.where(par, 1.0, sa)
+    lift = tuple(sin_t * nh[i] - cos_t * (d[i] - bd * w[i]) * inv_sa for i in range(3))
+    n = tuple(jnp.where(good, lift[i], cap_n * w[i]) for i in range(3))
     rr = jnp.where(good, r, 0.0)
     p = tuple(c[i] + rr * n[i] for i in range(3))
     t = dot3(tuple(p[i] - o[i] for i in range(3)), d)
