@@ -127,6 +127,7 @@ def test_cli_render_errors_leave_nothing(tmp_path, capsys, monkeypatch):
 
 def test_two_host_devices_give_the_same_image(tmp_path):
     """Tiles split over two devices (one per core) render the same bits as one device."""
+    single = rendered().image  # first: its programs reach the persistent cache
     import os
     import subprocess
     import sys
@@ -137,6 +138,8 @@ def test_two_host_devices_give_the_same_image(tmp_path):
         sys.path.insert(0, {str(os.path.dirname(__file__))!r})
         from test_render import cfg
         from hairjax.renderer import driver
+        from hairjax.runtime import enable_compilation_cache
+        enable_compilation_cache()  # as the suite's processes: what they compiled loads here
         out = driver.render(cfg(bvh="aabb"))
         assert out.devices == 2, jax.devices()
         t = out.timings  # no scene given: the render prepared it, and says how long it took
@@ -146,7 +149,7 @@ def test_two_host_devices_give_the_same_image(tmp_path):
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
            "JAX_PLATFORMS": "cpu"}
     subprocess.run([sys.executable, "-c", script], check=True, env=env, timeout=600)
-    np.testing.assert_array_equal(np.load(tmp_path / "img.npy"), rendered().image)
+    np.testing.assert_array_equal(np.load(tmp_path / "img.npy"), single)
 
 
 def test_fragments_is_a_pytree_whose_absent_fields_are_structure_not_leaves():

@@ -371,7 +371,7 @@ def _chord_points(cone: Cone, p0, w, length, r, u0, sa, v_off, big_r, par, s_c, 
     the hair. Points spread both ways average those shadows as the reference's many rays do;
     points along one line of the hair see one stripe or none for the whole fragment (with that
     placement, straight.hair's analytic 4x4 cone had 6.5x the RMS error of this one against
-    the 16x16 reference: docs/notes/cone-error-budget.md).
+    the 16x16 reference on table2's cpu windows: ``python -m hairjax.bench.cone_budget``).
 
     In the disc frame (``cone_coverage_analytic``: u along the band, v across, axis at 0) the
     band v in [v_off - r, v_off + r], clipped to the disc, is cut into k equal strips across;
