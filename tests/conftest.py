@@ -15,3 +15,19 @@ jax.config.update("jax_numpy_rank_promotion", "raise")
 # suite compiles little. Tests that check the cache itself set their own folder.
 if not jax.config.jax_compilation_cache_dir:
     enable_compilation_cache()
+
+
+# The heaviest files first (about a minute or more each from an empty cache, measured with
+# ``--durations``): pytest-xdist's ``loadfile`` hands files to whichever process is free in
+# collection order, so a heavy file collected last would run alone at the end while the other
+# core idles. Longest first keeps both busy to the end.
+HEAVY_FIRST = ("test_experiments.py", "test_grad.py", "test_avsm.py", "test_cone.py",
+               "test_extremes_oracle.py", "test_light_grid.py", "test_render.py",
+               "test_traverse.py", "test_cluster.py", "test_extremes_render.py",
+               "test_cone_mask.py", "test_volume_shadows.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    order = {id(item): i for i, item in enumerate(items)}
+    items.sort(key=lambda it: (rank.get(it.path.name, len(rank)), order[id(it)]))
