@@ -4,6 +4,7 @@
 import pytest
 
 from hairjax.bench import cone_budget, tile_padding
+from hairjax.errors import ConfigError
 
 
 def _row(scene, rate, setting, rms, flip, seconds):
@@ -74,3 +75,37 @@ def test_an_all_but_rows_share_is_the_error_its_component_adds_to_all_exact():
             _row("s", 1, "all exact but visibility", 2.5, 0.04, None)]
     got = {s["setting"]: s for s in cone_budget.shares(rows)}
     assert got["all exact but visibility"]["share"] == pytest.approx({"rms": 0.5, "flip": 0.25})
+
+
+def test_draw_maps_puts_each_settings_flip_map_beside_the_reference(tmp_path):
+    """A synthetic mosaic: the paper cone differs from the reference on one window, the exact
+    setting nowhere, so its FLIP map is 0 and the paper cone's is not, on that window only."""
+    import numpy as np
+
+    from hairjax.experiments.metrics import flip_map
+    from hairjax.experiments.windows import sample_windows
+
+    wins = sample_windows(64, 64, 4, 4, 2)
+    rng = np.random.default_rng(0)
+    ref = rng.uniform(0.1, 0.6, (wins.grid[1] * wins.span, wins.grid[0] * wins.span, 3))
+    bad = ref.copy()
+    bad[: wins.span, : wins.span] *= 1.8
+    images = {"s/0/reference frame 0": ref, "s/2/paper cone (rays5)": bad, "s/2/all exact": ref}
+    m_bad, m_ok = flip_map(ref, bad, wins), flip_map(ref, ref, wins)
+    assert m_ok.max() == 0 and m_bad[: wins.span, : wins.span].min() > 0
+    assert m_bad[wins.span:].max() == 0
+    out = cone_budget.draw_maps(images, wins, "s", 2, tmp_path / "f.png",
+                                settings=("paper cone (rays5)", "all exact"))
+    assert out.is_file() and out.read_bytes()[:4] == b"\x89PNG"
+    with pytest.raises(ConfigError, match="no render 's/2/coverage exact'"):
+        cone_budget.draw_maps(images, wins, "s", 2, tmp_path / "g.png",
+                              settings=("coverage exact",))
+
+
+def test_draw_of_an_unreadable_file_is_one_line(tmp_path, capsys):
+    bad = tmp_path / "maps.npz"
+    bad.write_text("not an npz")
+    assert cone_budget.main(["--draw", str(bad), "--out", str(tmp_path / "o.png")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: --draw {bad}: cannot read") and err.count("\n") == 1
+    assert not (tmp_path / "o.png").exists()

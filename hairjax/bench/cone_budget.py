@@ -3,6 +3,8 @@
     python -m hairjax.bench.cone_budget [--scenes straight_real,curly,wavy_thin] [--rates 1,2,4]
         [--md out.md] [--json out.json] [--cache DIR] [--no-times] [--images maps.npz]
     python -m hairjax.bench.cone_budget --quick     # the ci preset's thinned scene, seconds
+    python -m hairjax.bench.cone_budget --draw maps.npz --scenes straight_real --rates 2 \
+        --out flip.png    # FLIP maps of --images' renders: each setting beside the paper cone
 
 A cone carries approximations a stochastic ray does not. Starting from the paper's cone (rays5,
 AT composite, the paper's cut-off, 8 fragments and 8 AT nodes, spiral shading points), each
@@ -193,6 +195,44 @@ def markdown(result) -> str:
     return "\n".join(lines) + "\n"
 
 
+DRAWN = ("paper cone (rays5)", "coverage exact", "shading points exact", "all exact")
+
+
+def draw_maps(images: dict, wins, scene: str, rate: int, out, settings=DRAWN) -> Path:
+    """A PNG of the reference's window mosaic and each setting's FLIP map against it (one
+    colour scale, 0 to the largest value drawn), from ``--images``' arrays. Raises
+    ConfigError naming a render the arrays do not hold."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from hairjax.experiments.metrics import flip_map
+
+    def get(key):
+        if key not in images:
+            raise ConfigError(f"--draw: no render {key!r} among the images (rendered: "
+                              f"{', '.join(sorted(images))})")
+        return np.asarray(images[key], np.float32)
+
+    ref = get(f"{scene}/0/reference frame 0")
+    maps = [(name, flip_map(ref, get(f"{scene}/{rate}/{name}"), wins)) for name in settings]
+    top = max(float(m.max()) for _, m in maps) or 1.0
+    fig, axes = plt.subplots(1, len(maps) + 1, figsize=(3.2 * (len(maps) + 1), 3.6))
+    axes[0].imshow(np.clip(ref, 0.0, 1.0) ** (1 / 2.2))
+    axes[0].set_title(f"{scene}: reference", fontsize=9)
+    for ax, (name, m) in zip(axes[1:], maps, strict=True):
+        im = ax.imshow(m, cmap="magma", vmin=0.0, vmax=top)
+        ax.set_title(f"{rate}x{rate} {name}\nmean FLIP {m.mean():.4f}", fontsize=9)
+    for ax in axes:
+        ax.set_axis_off()
+    fig.colorbar(im, ax=list(axes), shrink=0.8, label="FLIP")
+    out = Path(out)
+    fig.savefig(out, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--spec", default=str(SPEC))
@@ -204,6 +244,9 @@ def main(argv=None) -> int:
     ap.add_argument("--no-times", action="store_true", help="errors only: no whole-frame times")
     ap.add_argument("--quick", action="store_true", help="the ci preset's scene, rates 1,2")
     ap.add_argument("--images", default=None, help="an .npz of every render's window mosaic")
+    ap.add_argument("--draw", default=None, help="draw FLIP maps from an --images .npz (first "
+                    "of --scenes, first of --rates) into --out, and render nothing")
+    ap.add_argument("--out", default="cone_budget_flip.png", help="--draw's PNG")
     ap.add_argument("--md", default=None)
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
@@ -224,6 +267,19 @@ def main(argv=None) -> int:
         if not spec.windows:
             raise ConfigError(f"{args.spec} preset {preset}: no window sample (windows = 0)")
         frame_samples = spec.frame_samples or frame_time.MIN_SAMPLES
+        if args.draw:
+            from hairjax.experiments.windows import sample_windows
+
+            try:
+                with np.load(args.draw) as z:
+                    images = {k: z[k] for k in z.files}
+            except (OSError, ValueError) as e:
+                raise ConfigError(f"--draw {args.draw}: cannot read: {e}") from None
+            wins = sample_windows(spec.width, spec.height, spec.windows, spec.window,
+                                  spec.window_margin, spec.seed)
+            out = draw_maps(images, wins, scenes[0], rates[0], args.out)
+            print(f"wrote {out}", file=sys.stderr)
+            return 0
     except HairjaxError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
