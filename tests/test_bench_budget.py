@@ -109,3 +109,48 @@ def test_draw_of_an_unreadable_file_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith(f"error: --draw {bad}: cannot read") and err.count("\n") == 1
     assert not (tmp_path / "o.png").exists()
+
+
+def _ray(rate, rms, flip, seconds):
+    return {"scene": "s", "method": "ray", "setting": "stochastic rays", "rate": rate,
+            "errors": {"rms": rms, "flip": flip}, "seconds": seconds}
+
+
+def test_equal_error_interpolates_the_rays_time_log_log_and_marks_extrapolation():
+    """On rays whose time is a power of their error (t = 100 e^-2) the log-log interpolation is
+    exact, between rates and beyond them; beyond them it says so."""
+    from hairjax.bench import equal_error
+
+    rays = [_ray(n, 4.0 / n, 0.08 / n, 100.0 / (4.0 / n) ** 2) for n in (1, 2, 3, 4)]
+    t, extra = equal_error.ray_time_at(rays, "rms", 1.5)  # between 3x3 and 2x2
+    assert t == pytest.approx(100.0 / 1.5**2) and not extra
+    t, extra = equal_error.ray_time_at(rays, "rms", 0.5)  # below 4x4's 1.0
+    assert t == pytest.approx(100.0 / 0.25) and extra
+    t, extra = equal_error.ray_time_at(rays, "rms", 8.0)  # above 1x1's 4.0
+    assert t == pytest.approx(100.0 / 64.0) and extra
+    cone = {"scene": "s", "method": "cone", "setting": "c", "rate": 1,
+            "errors": {"rms": 2.0, "flip": 0.04}, "seconds": 10.0}
+    (got,) = equal_error.ratios(rays + [cone])
+    # the rays need 100 / 2^2 = 25 s for RMS 2.0: 2.5x the cone's 10 s
+    assert got["rule_c"]["rms"] == (pytest.approx(2.5), False)
+    # FLIP 0.04 = 0.08 / 2: the 2x2 rays exactly, 25 s
+    assert got["rule_c"]["flip"] == (pytest.approx(2.5), False)
+    md = equal_error.markdown({"command": "c", "commit": "x", "date": "d", "devices": 2,
+                               "spec": "t.toml", "preset": "cpu", "repeats": 2,
+                               "rows": rays + [cone], "ratios": [got]})
+    assert "| s | c | 1x1 | 2.000 | 0.0400 | 10.0 | 2.50 | 2.50 |" in md
+    assert "| s | stochastic rays | 4x4 | 1.000 | 0.0200 | 100.0 | — | — |" in md
+
+
+@pytest.mark.parametrize(("argv", "msg"), [
+    (["--rates", "9"], "--rates '9': each in 1..8"),
+    (["--rates", "a"], "--rates 'a': comma-separated integers"),
+    (["--repeats", "0"], "--repeats 0: must be at least 1"),
+    (["--scenes", "nope"], "nope"),
+])
+def test_equal_error_bad_arguments_are_one_line(argv, msg, capsys):
+    from hairjax.bench import equal_error
+
+    assert equal_error.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and msg in err and err.count("\n") == 1, err

@@ -3,6 +3,7 @@
     bvh             BVH build time per phase, and its SAH cost, per scene
     cone            cone tracer vs the stochastic reference: time, RMS, equivalent rate
     cone_budget     the cone's error budget: each approximation swapped for its exact one
+    equal_error     cones against stochastic rays at equal error, whole-frame times
     extremes_report every extreme case of the oracle suite, with its largest error
     first_render    ``hairjax render`` timed in fresh processes, cold and warm XLA cache
     frame_time      the whole-frame time estimate of the tables against every pixel rendered
@@ -97,3 +98,71 @@ def publish(result: dict, md: str, md_path=None, json_path=None) -> None:
         Path(md_path).write_text(md)
     if json_path:
         Path(json_path).write_text(json.dumps(result, indent=1, default=str))
+
+
+def log_stderr(msg: str) -> None:
+    """A benchmark's progress line, on stderr (stdout holds its markdown)."""
+    import sys
+
+    print(msg, file=sys.stderr, flush=True)
+
+
+def window_spec(spec_path, preset: str, scenes_text: str, rates_text: str, *, quick: bool,
+                quick_rates: str, max_rate: int):
+    """``(spec, scenes, rates, frame_samples)`` of a benchmark on a table's window sample:
+    the spec at ``preset`` (the ci one with ``quick``, all its scenes and ``quick_rates``),
+    ``--scenes`` and ``--rates`` parsed. ConfigError (one line) for an unknown scene, a rate
+    outside 1..``max_rate`` or a preset without windows."""
+    from hairjax.errors import ConfigError
+    from hairjax.experiments import frame_time
+    from hairjax.experiments.spec import load_spec
+
+    preset = "ci" if quick else preset
+    spec = load_spec(spec_path, preset)
+    scenes = spec.scenes if quick else parse_jobs(scenes_text, spec.scenes)
+    text = quick_rates if quick else rates_text
+    try:
+        rates = [int(r) for r in text.split(",")]
+    except ValueError:
+        raise ConfigError(f"--rates {text!r}: comma-separated integers") from None
+    if not rates or min(rates) < 1 or max(rates) > max_rate:
+        raise ConfigError(f"--rates {text!r}: each in 1..{max_rate}")
+    if not spec.windows:
+        raise ConfigError(f"{spec_path} preset {preset}: no window sample (windows = 0)")
+    return spec, scenes, rates, spec.frame_samples or frame_time.MIN_SAMPLES
+
+
+def window_args(doc: str, spec, scenes: str, rates: str, quick_help: str):
+    """The argument parser a window-sample benchmark starts from: --spec, --preset, --scenes,
+    --rates, --cache (the references' render cache), --quick, --md and --json."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("--spec", default=str(spec))
+    ap.add_argument("--preset", default="cpu")
+    ap.add_argument("--scenes", default=scenes)
+    ap.add_argument("--rates", default=rates)
+    ap.add_argument("--cache", default=None, help="render cache for the references (default: "
+                    "a temporary folder)")
+    ap.add_argument("--quick", action="store_true", help=quick_help)
+    ap.add_argument("--md", default=None)
+    ap.add_argument("--json", default=None)
+    return ap
+
+
+def windows_runner(spec, cache, log):
+    """A context manager: the experiments ``Runner`` of ``spec`` over the render cache
+    ``cache`` (a temporary folder when None), after asking XLA for one host device per core."""
+    import contextlib
+    import tempfile
+
+    from hairjax.experiments.cache import RenderCache
+    from hairjax.experiments.runner import Runner
+
+    @contextlib.contextmanager
+    def opened():
+        host_devices()
+        with tempfile.TemporaryDirectory() as tmp:
+            yield Runner(spec, RenderCache(Path(cache or tmp)), log=log)
+
+    return opened()

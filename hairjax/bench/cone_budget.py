@@ -23,19 +23,24 @@ left when everything else is exact.
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from hairjax.bench import ROOT, host_devices, parse_jobs, publish, repo_path, result_header
+from hairjax.bench import (
+    ROOT,
+    log_stderr,
+    publish,
+    repo_path,
+    result_header,
+    window_args,
+    window_spec,
+    windows_runner,
+)
 from hairjax.errors import ConfigError, HairjaxError
-from hairjax.experiments import frame_time
-from hairjax.experiments.cache import RenderCache
 from hairjax.experiments.metrics import error_metrics
 from hairjax.experiments.runner import Runner, timed_frame
-from hairjax.experiments.spec import load_spec
 from hairjax.renderer import driver
 
 SPEC = ROOT / "configs" / "experiments" / "table2.toml"
@@ -234,39 +239,21 @@ def draw_maps(images: dict, wins, scene: str, rate: int, out, settings=DRAWN) ->
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--spec", default=str(SPEC))
-    ap.add_argument("--preset", default="cpu")
-    ap.add_argument("--scenes", default="straight_real,curly,wavy_thin")
-    ap.add_argument("--rates", default="1,2,4")
-    ap.add_argument("--cache", default=None, help="render cache for the references (default: "
-                    "a temporary folder)")
+    ap = window_args(__doc__, SPEC, "straight_real,curly,wavy_thin", "1,2,4",
+                     "the ci preset's scene, rates 1,2")
     ap.add_argument("--no-times", action="store_true", help="errors only: no whole-frame times")
-    ap.add_argument("--quick", action="store_true", help="the ci preset's scene, rates 1,2")
     ap.add_argument("--images", default=None, help="an .npz of every render's window mosaic")
     ap.add_argument("--draw", default=None, help="draw FLIP maps from an --images .npz (first "
                     "of --scenes, first of --rates) into --out, and render nothing")
     ap.add_argument("--out", default="cone_budget_flip.png", help="--draw's PNG")
-    ap.add_argument("--md", default=None)
-    ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
-    def log(msg):
-        print(msg, file=sys.stderr, flush=True)
-
+    log = log_stderr
     try:
+        spec, scenes, rates, frame_samples = window_spec(
+            args.spec, args.preset, args.scenes, args.rates, quick=args.quick,
+            quick_rates="1,2", max_rate=16)
         preset = "ci" if args.quick else args.preset
-        spec = load_spec(args.spec, preset)
-        scenes = spec.scenes if args.quick else parse_jobs(args.scenes, spec.scenes)
-        try:
-            rates = [int(r) for r in ("1,2" if args.quick else args.rates).split(",")]
-        except ValueError:
-            raise ConfigError(f"--rates {args.rates!r}: comma-separated integers") from None
-        if not rates or min(rates) < 1 or max(rates) > 16:
-            raise ConfigError(f"--rates {args.rates!r}: each in 1..16")
-        if not spec.windows:
-            raise ConfigError(f"{args.spec} preset {preset}: no window sample (windows = 0)")
-        frame_samples = spec.frame_samples or frame_time.MIN_SAMPLES
         if args.draw:
             from hairjax.experiments.windows import sample_windows
 
@@ -283,12 +270,7 @@ def main(argv=None) -> int:
     except HairjaxError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    host_devices()
-    import tempfile
-
-
-    with tempfile.TemporaryDirectory() as tmp:
-        runner = Runner(spec, RenderCache(Path(args.cache or tmp)), log=log)
+    with windows_runner(spec, args.cache, log) as runner:
         rows, images = [], ({} if args.images else None)
         for scene in scenes:
             rows += measure(runner, scene, rates, times=not args.no_times,
