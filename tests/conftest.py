@@ -17,14 +17,16 @@ if not jax.config.jax_compilation_cache_dir:
     enable_compilation_cache()
 
 
-# The heaviest files first (about a minute or more each from an empty cache, measured with
-# ``--durations``): pytest-xdist's ``loadfile`` hands files to whichever process is free in
+# The heaviest files first, in the order of their time from an empty cache (``--durations``): pytest-xdist's ``loadfile`` hands files to whichever process is free in
 # collection order, so a heavy file collected last would run alone at the end while the other
 # core idles. Longest first keeps both busy to the end.
 HEAVY_FIRST = ("test_experiments.py", "test_grad.py", "test_avsm.py", "test_cone.py",
-               "test_extremes_oracle.py", "test_light_grid.py", "test_render.py",
-               "test_traverse.py", "test_cluster.py", "test_extremes_render.py",
-               "test_cone_mask.py", "test_volume_shadows.py")
+               "test_light_grid.py", "test_extremes_oracle.py", "test_traverse.py",
+               "test_opaque_cut.py", "test_cluster.py", "test_cone_mask.py",
+               "test_hit_buffer.py", "test_render.py", "test_extremes_render.py",
+               "test_volume_shadows.py", "test_compile_cache.py", "test_shadow_skip.py",
+               "test_bvh.py", "test_obb_storage.py", "test_grad_fit.py", "test_grad_coverage.py",
+               "test_extremes_overflow.py", "test_grad_bias.py", "test_camera.py")
 
 
 def pytest_collection_modifyitems(config, items):
