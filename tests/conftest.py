@@ -17,9 +17,10 @@ if not jax.config.jax_compilation_cache_dir:
     enable_compilation_cache()
 
 
-# The heaviest files first, in the order of their time from an empty cache (``--durations``): pytest-xdist's ``loadfile`` hands files to whichever process is free in
-# collection order, so a heavy file collected last would run alone at the end while the other
-# core idles. Longest first keeps both busy to the end.
+# The heaviest files first, in the order of their time from an empty cache (``--durations``):
+# pytest-xdist's ``loadfile`` hands files to whichever process is free in collection order, so
+# a heavy file collected last would run alone at the end while the other core idles. Longest
+# first keeps both busy to the end.
 HEAVY_FIRST = ("test_experiments.py", "test_grad.py", "test_avsm.py", "test_cone.py",
                "test_light_grid.py", "test_extremes_oracle.py", "test_traverse.py",
                "test_opaque_cut.py", "test_cluster.py", "test_cone_mask.py",
