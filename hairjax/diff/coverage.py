@@ -105,8 +105,8 @@ def chord_coverage(cone: Cone, p0, p1, r, end0, end1, k: int):
     # perpendicular to w and nh), so its disc-frame v is exactly vi.
     sin_t = jnp.clip((vi - v_off) / jnp.where(r > 0, r, 1.0), -1.0, 1.0)
     cos_t = safe_sqrt(1.0 - sin_t * sin_t)
-    bd, inv_sa = b, 1.0 / jnp.where(par, 1.0, sa)
-    lift = tuple(sin_t * nh[i] - cos_t * (d[i] - bd * w[i]) * inv_sa for i in range(3))
+    inv_sa = 1.0 / jnp.where(par, 1.0, sa)
+    lift = tuple(sin_t * nh[i] - cos_t * (d[i] - b * w[i]) * inv_sa for i in range(3))
     n = tuple(jnp.where(good, lift[i], cap_n * w[i]) for i in range(3))
     rr = jnp.where(good, r, 0.0)
     return frac, tuple(axis[i] + rr * n[i] for i in range(3))

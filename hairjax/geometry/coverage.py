@@ -312,7 +312,7 @@ def cone_coverage_analytic(cone: Cone, p0, p1, r, tmin, tmax, k=4, end0=False, e
     frac = disc_rect_fraction(lo_u, hi_u, v_off - r, v_off + r, big_r)
     hit = seg_ok & (r > 0) & (tau_c >= tmin) & (tau_c <= tmax) & (frac > COVERAGE_MIN)
     if points == "chord":
-        vals = _chord_points(cone, p0, w, length, r, u0, sa, v_off, big_r, par, s_c, nh, k)
+        vals = _chord_points(cone, p0, r, fr, k)
         valid = hit & jnp.ones((k,), bool)
         return _pack(hit, jnp.int32(0), frac, jnp.min(vals[0]), valid, vals, tmax)
     if points != "spiral":
@@ -361,7 +361,7 @@ def _lateral_fractions(k: int) -> np.ndarray:
     return ((rank + 0.5) / k).astype(np.float32)
 
 
-def _chord_points(cone: Cone, p0, w, length, r, u0, sa, v_off, big_r, par, s_c, nh, k):
+def _chord_points(cone: Cone, p0, r, fr: DiscFrame, k):
     """k shading points spread over the part of the hair the cone's disc covers.
 
     Why: a thin hair covers a narrow band across the disc and often no spiral ray hits it, so
@@ -384,6 +384,8 @@ def _chord_points(cone: Cone, p0, w, length, r, u0, sa, v_off, big_r, par, s_c, 
     Returns the ``[k]`` arrays (t, u, px, py, pz, nx, ny, nz) ``_pack`` takes.
     """
     o, d = cone.o, cone.d
+    w, length, sa, b, par, s_c, big_r = fr.w, fr.length, fr.sa, fr.b, fr.par, fr.s_c, fr.big_r
+    u0, v_off, nh = fr.u0, fr.v_off, fr.nh
     # lateral positions: the covered band v in [v_off - r, v_off + r] clipped to the disc
     v_n = jnp.clip(0.0, v_off - r, v_off + r)
     v_lo, v_hi = jnp.maximum(v_off - r, -big_r), jnp.minimum(v_off + r, big_r)
@@ -391,12 +393,12 @@ def _chord_points(cone: Cone, p0, w, length, r, u0, sa, v_off, big_r, par, s_c, 
     vi = jnp.where(v_lo <= v_hi, v_lo + lat * (v_hi - v_lo), v_n)  # [k]
     h = jnp.sqrt(jnp.maximum((big_r - vi) * (big_r + vi), 0.0))
     seg_lo, seg_hi = u0, u0 + jnp.where(par, 0.0, length * sa)
-    a, b = jnp.maximum(-h, seg_lo), jnp.minimum(h, seg_hi)
-    empty = a > b
+    lo, hi = jnp.maximum(-h, seg_lo), jnp.minimum(h, seg_hi)
+    empty = lo > hi
     mid = jnp.clip(0.0, seg_lo, seg_hi)
-    a, b = jnp.where(empty, mid, a), jnp.where(empty, mid, b)
+    lo, hi = jnp.where(empty, mid, lo), jnp.where(empty, mid, hi)
     frac = (jnp.arange(k, dtype=jnp.float32) + 0.5) / k
-    ui = a + frac * (b - a)  # [k]
+    ui = lo + frac * (hi - lo)  # [k]
     s = jnp.where(par, s_c, jnp.clip((ui - u0) / jnp.where(par, 1.0, sa), 0.0, length))
     c = tuple(p0[i] + s * w[i] for i in range(3))  # [k] points on the segment axis
     e = tuple(o[i] - c[i] for i in range(3))  # towards the apex
@@ -404,14 +406,14 @@ def _chord_points(cone: Cone, p0, w, length, r, u0, sa, v_off, big_r, par, s_c, 
     _, n_len, _ = normalize3(tuple(e[i] - ew * w[i] for i in range(3)))
     # end-on, or the apex on the segment's line: no side faces the apex, take the cap
     good = ~par & (n_len > 1e-6 * jnp.abs(ew))
-    cap_n = jnp.where(dot3(d, w) >= 0, -1.0, 1.0)  # the cap facing the apex
+    cap_n = jnp.where(b >= 0, -1.0, 1.0)  # the cap facing the apex
     # The point at lateral offset vi - v_off = r sin(theta) across the hair, on the side facing
     # the apex: c + r (sin(theta) nh + cos(theta) q), q = -(d - (d.w) w) / |d x w| (unit,
     # perpendicular to w and nh), so its disc-frame v is exactly vi.
     sin_t = jnp.clip((vi - v_off) / jnp.where(r > 0, r, 1.0), -1.0, 1.0)
     cos_t = jnp.sqrt(jnp.maximum(1.0 - sin_t * sin_t, 0.0))
-    bd, inv_sa = dot3(d, w), 1.0 / jnp.where(par, 1.0, sa)
-    lift = tuple(sin_t * nh[i] - cos_t * (d[i] - bd * w[i]) * inv_sa for i in range(3))
+    inv_sa = 1.0 / jnp.where(par, 1.0, sa)
+    lift = tuple(sin_t * nh[i] - cos_t * (d[i] - b * w[i]) * inv_sa for i in range(3))
     n = tuple(jnp.where(good, lift[i], cap_n * w[i]) for i in range(3))
     rr = jnp.where(good, r, 0.0)
     p = tuple(c[i] + rr * n[i] for i in range(3))
