@@ -109,7 +109,7 @@ def log_stderr(msg: str) -> None:
 
 def window_spec(spec_path, preset: str, scenes_text: str, rates_text: str, *, quick: bool,
                 quick_rates: str, max_rate: int):
-    """``(spec, scenes, rates, frame_samples)`` of a benchmark on a table's window sample:
+    """``(spec, preset, scenes, rates, frame_samples)`` of a benchmark on a table's window sample:
     the spec at ``preset`` (the ci one with ``quick``, all its scenes and ``quick_rates``),
     ``--scenes`` and ``--rates`` parsed. ConfigError (one line) for an unknown scene, a rate
     outside 1..``max_rate`` or a preset without windows."""
@@ -129,7 +129,15 @@ def window_spec(spec_path, preset: str, scenes_text: str, rates_text: str, *, qu
         raise ConfigError(f"--rates {text!r}: each in 1..{max_rate}")
     if not spec.windows:
         raise ConfigError(f"{spec_path} preset {preset}: no window sample (windows = 0)")
-    return spec, scenes, rates, spec.frame_samples or frame_time.MIN_SAMPLES
+    return spec, preset, scenes, rates, spec.frame_samples or frame_time.MIN_SAMPLES
+
+
+def window_errors(ref, image, wins) -> dict:
+    """RMS, SSIM and FLIP (``experiments.metrics.error_metrics``) of a render's ``image`` over
+    the window sample ``wins``, as its mosaic, against the reference mosaic ``ref``."""
+    from hairjax.experiments.metrics import error_metrics
+
+    return error_metrics(ref, wins.mosaic(image), wins)
 
 
 def window_args(doc: str, spec, scenes: str, rates: str, quick_help: str):

@@ -35,6 +35,7 @@ from hairjax.bench import (
     repo_path,
     result_header,
     window_args,
+    window_errors,
     window_spec,
     windows_runner,
 )
@@ -89,11 +90,6 @@ def baseline(setting: str) -> str:
     return f"{base} exact" if base else "paper cone (rays5)"
 
 
-def _errors(ref, res, wins) -> dict:
-    img = wins.mosaic(res.image)
-    return error_metrics(ref, img, wins)
-
-
 def measure(runner: Runner, scene: str, rates, *, times: bool, frame_samples: int, log,
             images=None):
     """Rows of one scene: per rate, the paper cone, each swap, all swaps; and the floor.
@@ -120,7 +116,7 @@ def measure(runner: Runner, scene: str, rates, *, times: bool, frame_samples: in
                 images[f"{scene}/{rate}/{name}"] = np.asarray(runner.windows.mosaic(res.image),
                                                               np.float32)
             row = {"scene": scene, "rate": rate, "setting": name, "swap": swap,
-                   "errors": _errors(ref, res, runner.windows), "seconds": None}
+                   "errors": window_errors(ref, res.image, runner.windows), "seconds": None}
             if times:
                 row["frame_time"] = timed_frame(cfg, prepared, frame_samples)
                 row["seconds"] = row["frame_time"]["seconds"]
@@ -250,21 +246,18 @@ def main(argv=None) -> int:
 
     log = log_stderr
     try:
-        spec, scenes, rates, frame_samples = window_spec(
+        spec, preset, scenes, rates, frame_samples = window_spec(
             args.spec, args.preset, args.scenes, args.rates, quick=args.quick,
             quick_rates="1,2", max_rate=16)
-        preset = "ci" if args.quick else args.preset
         if args.draw:
-            from hairjax.experiments.windows import sample_windows
+            from hairjax.experiments.windows import spec_windows
 
             try:
                 with np.load(args.draw) as z:
                     images = {k: z[k] for k in z.files}
             except (OSError, ValueError) as e:
                 raise ConfigError(f"--draw {args.draw}: cannot read: {e}") from None
-            wins = sample_windows(spec.width, spec.height, spec.windows, spec.window,
-                                  spec.window_margin, spec.seed)
-            out = draw_maps(images, wins, scenes[0], rates[0], args.out)
+            out = draw_maps(images, spec_windows(spec), scenes[0], rates[0], args.out)
             print(f"wrote {out}", file=sys.stderr)
             return 0
     except HairjaxError as e:

@@ -27,6 +27,7 @@ from hairjax.bench import (
     repo_path,
     result_header,
     window_args,
+    window_errors,
     window_spec,
     windows_runner,
 )
@@ -78,7 +79,6 @@ def ratios(rows) -> list[dict]:
 
 
 def measure(runner, scene: str, rates, *, repeats: int, frame_samples: int, log) -> list[dict]:
-    from hairjax.experiments.metrics import error_metrics
     from hairjax.experiments.runner import timed_frame
     from hairjax.renderer import driver
 
@@ -96,7 +96,7 @@ def measure(runner, scene: str, rates, *, repeats: int, frame_samples: int, log)
     rows = []
     for name, method, rate, cfg in jobs:
         res = driver.render(cfg, prepared, pixels=ids)
-        errors = error_metrics(ref, runner.windows.mosaic(res.image), runner.windows)
+        errors = window_errors(ref, res.image, runner.windows)
         secs = [timed_frame(cfg, prepared, frame_samples, warm_up=i == 0)["seconds"]
                 for i in range(repeats)]
         row = {"scene": scene, "method": method, "setting": name, "rate": rate,
@@ -142,10 +142,9 @@ def main(argv=None) -> int:
     try:
         if args.repeats < 1:
             raise ConfigError(f"--repeats {args.repeats}: must be at least 1")
-        spec, scenes, rates, frame_samples = window_spec(
+        spec, preset, scenes, rates, frame_samples = window_spec(
             args.spec, args.preset, args.scenes, args.rates, quick=args.quick, quick_rates="1",
             max_rate=8)
-        preset = "ci" if args.quick else args.preset
     except HairjaxError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -34,7 +34,7 @@ from hairjax.experiments.spec import (
     SHADOW_OPTIONS,
     Spec,
 )
-from hairjax.experiments.windows import Windows, sample_windows
+from hairjax.experiments.windows import Windows, spec_windows
 from hairjax.renderer import driver, tiles
 from hairjax.scene import load_hair
 
@@ -139,8 +139,7 @@ class Runner:
         self.counts = {"rendered": 0, "cached": 0, "prepared": 0}
         self.render_seconds = 0.0  # wall time of the renders made (compile included)
         self.key_environment: dict | None = None  # the device the cache keys name (request)
-        self.windows: Windows | None = None if not spec.windows else sample_windows(
-            spec.width, spec.height, spec.windows, spec.window, spec.window_margin, spec.seed)
+        self.windows: Windows | None = spec_windows(spec)
 
     @property
     def rendered_pixels(self) -> int:

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Windows", "grid_shape", "sample_windows"]
+__all__ = ["Windows", "grid_shape", "sample_windows", "spec_windows"]
 
 
 def grid_shape(count: int, width: int, height: int) -> tuple[int, int]:
@@ -134,3 +134,12 @@ def sample_windows(width: int, height: int, count: int, size: int, margin: int =
             y = rng.integers(ys[j], ys[j + 1] - span + 1)
             origins[j * nx + i] = (x + margin, y + margin)
     return Windows(width, height, size, margin, (nx, ny), origins)
+
+
+def spec_windows(spec) -> Windows | None:
+    """An experiment spec's window sample (``windows``, ``window``, ``window_margin``, ``seed``
+    over its ``width`` x ``height`` frame), or None when it renders whole frames."""
+    if not spec.windows:
+        return None
+    return sample_windows(spec.width, spec.height, spec.windows, spec.window,
+                          spec.window_margin, spec.seed)
