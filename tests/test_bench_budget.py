@@ -138,15 +138,16 @@ def test_equal_error_interpolates_the_rays_time_log_log_and_marks_extrapolation(
     md = equal_error.markdown({"command": "c", "commit": "x", "date": "d", "devices": 2,
                                "spec": "t.toml", "preset": "cpu", "repeats": 2,
                                "rows": rays + [cone], "ratios": [got]})
-    assert "| s | c | 1x1 | 2.000 | 0.0400 | 10.0 | 2.50 | 2.50 |" in md
-    assert "| s | stochastic rays | 4x4 | 1.000 | 0.0200 | 100.0 | — | — |" in md
+    assert "| s | c | 1x1 | 2.000 | 0.0400 | 10.0 | — | 2.50 | 2.50 |" in md
+    assert "| s | stochastic rays | 4x4 | 1.000 | 0.0200 | 100.0 | — | — | — |" in md
 
 
 @pytest.mark.parametrize(("argv", "msg"), [
     (["--rates", "9"], "--rates '9': each in 1..8"),
     (["--rates", "a"], "--rates 'a': comma-separated integers"),
     (["--repeats", "0"], "--repeats 0: must be at least 1"),
-    (["--scenes", "nope"], "nope"),
+    (["--scenes", "nope"], "--scenes: unknown scene 'nope'"),
+    (["--cones", "paper,nope"], "--cones: unknown cone 'nope' (known: paper, analytic,"),
 ])
 def test_equal_error_bad_arguments_are_one_line(argv, msg, capsys):
     from hairjax.bench import equal_error
@@ -154,3 +155,62 @@ def test_equal_error_bad_arguments_are_one_line(argv, msg, capsys):
     assert equal_error.main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and msg in err and err.count("\n") == 1, err
+
+
+def test_equal_error_measures_the_chosen_cones_with_each_phases_median(monkeypatch):
+    """measure() renders the rays at 1-4 and only the --cones settings over the paper cone's,
+    and keeps the median of each phase of the timed renders beside the median seconds."""
+    import types
+
+    from hairjax.bench import equal_error
+    from hairjax.experiments import runner as runner_mod
+    from hairjax.renderer import driver
+
+    class Cfg(types.SimpleNamespace):
+        def with_render(self, **kw):
+            return Cfg(method=self.method, rate=self.rate, render={**self.render, **kw})
+
+    class FakeRunner:
+        spec = types.SimpleNamespace(bvh=["aabb"], reference_rate=16)
+        windows = types.SimpleNamespace(pixel_ids=lambda: [0])
+
+        def render(self, *a, **k):
+            return types.SimpleNamespace(image="ref")
+
+        def prepared(self, scene, bvh):
+            return "scene"
+
+        def config(self, scene, bvh, method, rate, coverage=None, seed=0):
+            return Cfg(method=method, rate=rate, render={"seed": seed})
+
+        def release(self, scene):
+            pass
+
+    rendered, timed = [], iter(range(100))
+    monkeypatch.setattr(driver, "render", lambda cfg, scene, pixels: rendered.append(cfg) or
+                        types.SimpleNamespace(image=cfg))
+    monkeypatch.setattr(equal_error, "window_errors",
+                        lambda ref, img, wins: {"rms": 1.0 + img.rate, "flip": 0.1})
+
+    def fake_timed(cfg, scene, samples, warm_up):
+        k = next(timed)  # each call slower: the median is the middle one
+        return {"seconds": 10.0 + k, "phases": {"trace": 1.0 + k, "transmittance": 2.0,
+                                                  "shading": 3.0 * k}}
+
+    monkeypatch.setattr(runner_mod, "timed_frame", fake_timed)
+    rows = equal_error.measure(FakeRunner(), "s", [2], repeats=3, frame_samples=8,
+                               log=lambda m: None, cones=("paper", "skip"))
+    assert [(r["method"], r["rate"], r["setting"]) for r in rows] == [
+        *[("ray", n, "stochastic rays") for n in (1, 2, 3, 4)],
+        ("cone", 2, "paper cone (rays5)"),
+        ("cone", 2, "analytic + chord + mask, shadow_min_weight 0.01")]
+    assert all(c.render["seed"] == equal_error.RAY_SEED for c in rendered[:4])
+    assert rendered[4].render == {"seed": 0}
+    assert rendered[5].render == {"seed": 0, **equal_error.CONES["skip"][1]}
+    first = rows[0]  # timed calls 0, 1, 2
+    assert first["seconds"] == 11.0 and first["all_seconds"] == [10.0, 11.0, 12.0]
+    assert first["phases"] == {"trace": 2.0, "transmittance": 2.0, "shading": 3.0}
+    md = equal_error.markdown({"command": "c", "commit": "x", "date": "d", "devices": 2,
+                               "spec": "t.toml", "preset": "cpu", "repeats": 3, "rows": rows,
+                               "ratios": []})
+    assert "| s | stochastic rays | 1x1 | 2.000 | 0.1000 | 11.0 | 2.0 / 2.0 / 3.0 | — | — |" in md

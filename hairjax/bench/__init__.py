@@ -53,15 +53,15 @@ def host_devices() -> None:
     os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={count}".strip()
 
 
-def parse_jobs(text: str, known) -> list[str]:
-    """``--jobs`` "a,b" -> ["a", "b"]; a ConfigError naming the first unknown job (or an empty
-    list) and the known ones."""
+def parse_jobs(text: str, known, flag: str = "--jobs", noun: str = "job") -> list[str]:
+    """``flag`` "a,b" -> ["a", "b"]; a ConfigError naming the first unknown ``noun`` (or an
+    empty list) and the known ones."""
     from hairjax.errors import ConfigError
 
     names = [j.strip() for j in text.split(",") if j.strip()]
     bad = [j for j in names if j not in known]
     if bad or not names:
-        raise ConfigError(f"--jobs: unknown job {bad[0] if bad else text!r} "
+        raise ConfigError(f"{flag}: unknown {noun} {bad[0] if bad else text!r} "
                           f"(known: {', '.join(known)})")
     return names
 
@@ -119,7 +119,7 @@ def window_spec(spec_path, preset: str, scenes_text: str, rates_text: str, *, qu
 
     preset = "ci" if quick else preset
     spec = load_spec(spec_path, preset)
-    scenes = spec.scenes if quick else parse_jobs(scenes_text, spec.scenes)
+    scenes = spec.scenes if quick else parse_jobs(scenes_text, spec.scenes, "--scenes", "scene")
     text = quick_rates if quick else rates_text
     try:
         rates = [int(r) for r in text.split(",")]

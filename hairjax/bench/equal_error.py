@@ -1,14 +1,15 @@
 """Cones against stochastic rays at equal error, on the whole-frame time basis (rule (c)).
 
     python -m hairjax.bench.equal_error [--scenes straight_real] [--rates 1,2] [--repeats 2]
-        [--cache DIR] [--md out.md] [--json out.json]
+        [--cones paper,analytic,chord,mask] [--cache DIR] [--md out.md] [--json out.json]
     python -m hairjax.bench.equal_error --quick     # the ci preset's thinned scene, seconds
 
 On table2's window sample and reference frame 0 (the ``--preset``), renders the stochastic rays
-at rates 1-4 (seed 2, neither reference frame's) and each cone of ``CONES`` at ``--rates``;
-measures each one's RMS and FLIP on the windows and its whole-frame seconds (the median of
-``--repeats`` renders of the frame's strided sample after one discarded render,
-``experiments/frame_time.py``). Rule (c) is the time the rays need for a cone's error, by
+at rates 1-4 (seed 2, neither reference frame's) and each cone of ``CONES`` named by ``--cones``
+(default all but ``skip``) at ``--rates``; measures each one's RMS and FLIP on the windows and its
+whole-frame seconds (the median of ``--repeats`` renders of the frame's strided sample after one
+discarded render, ``experiments/frame_time.py``), with the median of each phase (trace,
+transmittance, shading): where a cone's time goes against a ray's. Rule (c) is the time the rays need for a cone's error, by
 log-log interpolation between the ray rates that bracket it (extrapolated from the nearest two
 where none does, and marked), over the cone's time: above 1 the cone is ahead.
 """
@@ -23,6 +24,7 @@ import sys
 from hairjax.bench import (
     ROOT,
     log_stderr,
+    parse_jobs,
     publish,
     repo_path,
     result_header,
@@ -36,14 +38,20 @@ from hairjax.errors import ConfigError, HairjaxError
 SPEC = ROOT / "configs" / "experiments" / "table2.toml"
 RAY_RATES = (1, 2, 3, 4)
 RAY_SEED = 2  # reference frames 0 and 1 have seeds 0 and 1
-# name -> render settings over the paper cone's
+_MASK = {"coverage": "analytic", "cone_points": "chord", "composite": "mask"}
+# --cones key -> (the row's name, its render settings over the paper cone's)
 CONES = {
-    "paper cone (rays5)": {},
-    "analytic": {"coverage": "analytic"},
-    "analytic + chord": {"coverage": "analytic", "cone_points": "chord"},
-    "analytic + chord + mask": {"coverage": "analytic", "cone_points": "chord",
-                                "composite": "mask"},
+    "paper": ("paper cone (rays5)", {}),
+    "analytic": ("analytic", {"coverage": "analytic"}),
+    "chord": ("analytic + chord", {"coverage": "analytic", "cone_points": "chord"}),
+    "mask": ("analytic + chord + mask", _MASK),
+    # no shadow ray from a fragment adding at most 1% to its pixel: the image moves by at most
+    # that per skipped fragment (renderer/stages.py::shadow_points)
+    "skip": ("analytic + chord + mask, shadow_min_weight 0.01", {**_MASK,
+                                                                "shadow_min_weight": 0.01}),
 }
+DEFAULT_CONES = "paper,analytic,chord,mask"
+PHASES = ("trace", "transmittance", "shading")
 
 
 def ray_time_at(rays, metric: str, error: float) -> tuple[float, bool]:
@@ -78,7 +86,8 @@ def ratios(rows) -> list[dict]:
     return out
 
 
-def measure(runner, scene: str, rates, *, repeats: int, frame_samples: int, log) -> list[dict]:
+def measure(runner, scene: str, rates, *, repeats: int, frame_samples: int, log,
+            cones=tuple(CONES)) -> list[dict]:
     from hairjax.experiments.runner import timed_frame
     from hairjax.renderer import driver
 
@@ -92,15 +101,17 @@ def measure(runner, scene: str, rates, *, repeats: int, frame_samples: int, log)
     for rate in rates:
         paper = runner.config(scene, bvh, "cone", rate, "rays5")
         jobs += [(name, "cone", rate, paper.with_render(**sw) if sw else paper)
-                 for name, sw in CONES.items()]
+                 for name, sw in (CONES[c] for c in cones)]
     rows = []
     for name, method, rate, cfg in jobs:
         res = driver.render(cfg, prepared, pixels=ids)
         errors = window_errors(ref, res.image, runner.windows)
-        secs = [timed_frame(cfg, prepared, frame_samples, warm_up=i == 0)["seconds"]
-                for i in range(repeats)]
+        times = [timed_frame(cfg, prepared, frame_samples, warm_up=i == 0)
+                 for i in range(repeats)]
+        secs = [t["seconds"] for t in times]
         row = {"scene": scene, "method": method, "setting": name, "rate": rate,
-               "errors": errors, "seconds": statistics.median(secs), "all_seconds": secs}
+               "errors": errors, "seconds": statistics.median(secs), "all_seconds": secs,
+               "phases": {p: statistics.median(t["phases"][p] for t in times) for p in PHASES}}
         log(f"# {scene} {rate}x{rate} {name}: RMS {errors['rms']:.3f}% FLIP "
             f"{errors['flip']:.4f}, {row['seconds']:.1f} s / frame")
         rows.append(row)
@@ -117,8 +128,9 @@ def markdown(result) -> str:
          "the rays' time at the cone's error (log-log interpolation between ray rates) over "
          "the cone's; above 1 the cone is ahead; * extrapolated beyond the rays' rates. "
          "Written by `python -m hairjax.bench.equal_error`."), "",
-        "| scene | setting | rate | RMS % | FLIP | s / frame | at equal FLIP | at equal RMS |",
-        "|---|---|---:|---:|---:|---:|---:|---:|",
+        ("| scene | setting | rate | RMS % | FLIP | s / frame | trace / transmittance / shading "
+         "| at equal FLIP | at equal RMS |"),
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     rule = {(r["scene"], r["setting"], r["rate"]): r["rule_c"] for r in result["ratios"]}
 
@@ -127,21 +139,25 @@ def markdown(result) -> str:
 
     for r in result["rows"]:
         c = rule.get((r["scene"], r["setting"], r["rate"]))
+        ph = r.get("phases")
+        split = " / ".join(f"{ph[p]:.1f}" for p in PHASES) if ph else "—"
         lines.append(f"| {r['scene']} | {r['setting']} | {r['rate']}x{r['rate']} | "
                      f"{r['errors']['rms']:.3f} | {r['errors']['flip']:.4f} | "
-                     f"{r['seconds']:.1f} | {cell(c, 'flip')} | {cell(c, 'rms')} |")
+                     f"{r['seconds']:.1f} | {split} | {cell(c, 'flip')} | {cell(c, 'rms')} |")
     return "\n".join(lines) + "\n"
 
 
 def main(argv=None) -> int:
     ap = window_args(__doc__, SPEC, "straight_real", "1,2", "the ci preset's scene, rate 1")
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--cones", default=DEFAULT_CONES, help=f"of {', '.join(CONES)}")
     args = ap.parse_args(argv)
 
     log = log_stderr
     try:
         if args.repeats < 1:
             raise ConfigError(f"--repeats {args.repeats}: must be at least 1")
+        cones = parse_jobs(args.cones, CONES, "--cones", "cone")
         spec, preset, scenes, rates, frame_samples = window_spec(
             args.spec, args.preset, args.scenes, args.rates, quick=args.quick, quick_rates="1",
             max_rate=8)
@@ -152,7 +168,7 @@ def main(argv=None) -> int:
         rows = []
         for scene in scenes:
             rows += measure(runner, scene, rates, repeats=args.repeats,
-                            frame_samples=frame_samples, log=log)
+                            frame_samples=frame_samples, log=log, cones=cones)
     result = result_header("equal_error", argv, spec=repo_path(args.spec), preset=preset,
                            repeats=args.repeats, rows=rows, ratios=ratios(rows))
     publish(result, markdown(result), args.md, args.json)
