@@ -6,11 +6,17 @@ differences that re-trace the forward walk (new fragments, new shadow rays) at e
 prints, per parameter group, the cosine between the two gradients (over the group's
 components), their norm ratio, and the share of pixels whose fragment set changes over the
 steps. The loss is a fixed random linear functional of the image (every pixel counts).
+
+The gradient path holds two things fixed: visibility and the shadow rays' transmittance. Each
+re-traced step is therefore evaluated twice: with its own shadow rays (the whole bias), and
+with every fragment it shares with the recorded walk shaded by the recorded transmittance
+(``held_shadows``: the bias of holding visibility fixed alone). The two cosines separate them.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from typing import NamedTuple
 
 import jax
@@ -31,6 +37,32 @@ class Bias(NamedTuple):
     ratio: float  # |fixed| / |re-traced|
     changed: float  # mean share of pixels whose fragment set changes over a step
     components: int
+    # the same against re-tracing differences whose shared fragments keep the recorded shadows
+    held_cosine: float = float("nan")
+    held_ratio: float = float("nan")
+
+
+def held_shadows(traced, base):
+    """``traced`` (a re-traced ``Differentiable``) with each fragment it shares with ``base``'s
+    record (same segment, same sample slot) shaded by ``base``'s recorded transmittance, as the
+    gradient path holds it; fragments new to the re-trace keep their own."""
+    from hairjax.diff.api import Differentiable
+
+    def keys(rec):
+        n = rec.fragments
+        slot = np.asarray(rec.frag_slot)[:n].astype(np.int64)
+        return slot * (2**31) + np.asarray(rec.frag_seg)[:n]
+
+    new, old = traced.record, base.record
+    kb, kt = keys(old), keys(new)
+    order = np.argsort(kb)
+    at = np.clip(np.searchsorted(kb, kt, sorter=order), 0, max(kb.size - 1, 0))
+    src = order[at] if kb.size else at
+    same = kb[src] == kt if kb.size else np.zeros(kt.shape, bool)
+    shadow = np.array(new.shadow)
+    shadow[: new.fragments][same] = np.asarray(old.shadow)[src[same]]
+    rec = dataclasses.replace(new, shadow=jnp.asarray(shadow))
+    return Differentiable(traced.static, traced.consts, rec)
 
 
 def linear_loss(f, seed=0):
@@ -54,27 +86,34 @@ def visibility_bias(f, params: Params, components, loss=None) -> Bias:
     loss = loss or linear_loss(f)
     g = jax.grad(lambda p: loss(f(p)))(params)
     px = pixel_size(f)
-    fixed, traced, changed = [], [], []
+    fixed, traced, held, changed = [], [], [], []
     for field, i in components:
         x0 = np.asarray(getattr(params, field), np.float64).reshape(-1)
         # points: a fraction of a pixel; light positions and directions: of their length
         h = STEPS[field] * (px if field == "points" else 1.0)
         if field == "light_vec":
             h *= float(np.linalg.norm(x0.reshape(-1, 3)[i // 3]))
-        vals = []
+        vals, kept = [], []
         for s in (1.0, -1.0):
             x = np.array(getattr(params, field), np.float64)
             x.reshape(-1)[i] += s * h
             p = params._replace(**{field: jnp.asarray(x, getattr(params, field).dtype)})
             ft = f.retrace(p)
             vals.append(float(loss(ft(p))))
+            kept.append(float(loss(held_shadows(ft, f)(p))))
             changed.append(f.record.changed(ft.record))
         traced.append((vals[0] - vals[1]) / (2 * h))
+        held.append((kept[0] - kept[1]) / (2 * h))
         fixed.append(float(np.asarray(getattr(g, field)).reshape(-1)[i]))
-    a, b = np.array(fixed), np.array(traced)
-    cos = float(a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-300))
-    return Bias(cos, float(np.linalg.norm(a) / max(np.linalg.norm(b), 1e-300)),
-                float(np.mean(changed)), len(components))
+    a = np.array(fixed)
+
+    def against(b):
+        b = np.array(b)
+        return (float(a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-300)),
+                float(np.linalg.norm(a) / max(np.linalg.norm(b), 1e-300)))
+
+    (cos, ratio), (hcos, hratio) = against(traced), against(held)
+    return Bias(cos, ratio, float(np.mean(changed)), len(components), hcos, hratio)
 
 
 def group_components(params: Params, f, points_of: int = 2, seed=0):
@@ -112,15 +151,16 @@ def main(argv=None) -> int:
     print(f"{args.config}: {f.record.fragments} fragments, "
           f"{f.record.height}x{f.record.width} at {int(np.sqrt(f.record.spp))}x"
           f"{int(np.sqrt(f.record.spp))}")
-    print("| group | components | cosine | norm ratio | pixels whose fragments change |")
-    print("|---|---|---|---|---|")
+    print("| group | components | cosine | norm ratio | cosine, shadows held | norm ratio, "
+          "shadows held | pixels whose fragments change |")
+    print("|---|---|---|---|---|---|---|")
     with jax.enable_x64(True):
         groups = group_components(params, f, args.points_of)
     for name, comps in groups.items():
         with jax.enable_x64(True):
             b = visibility_bias(f, params, comps)
         print(f"| {name} | {b.components} | {b.cosine:.4f} | {b.ratio:.3f} | "
-              f"{100 * b.changed:.2f}% |")
+              f"{b.held_cosine:.4f} | {b.held_ratio:.3f} | {100 * b.changed:.2f}% |")
     return 0
 
 
