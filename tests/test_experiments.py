@@ -449,3 +449,35 @@ def test_table4_shadow_option_compares_the_same_render_with_other_shadows():
     assert lines[1].startswith("| s | ray 16x16 | avsm | 20.00% | 40.00% | 40.00% | 2 s | 4.00x "
                                "| 2.00% |")
     assert len(lines) == 4
+
+
+def test_the_ray_fingerprint_ignores_code_no_ray_render_runs(monkeypatch, tmp_path):
+    """The references stay cached across edits of cone-only modules and of the gradient path;
+    any other renderer module changes both fingerprints, a non-renderer one neither."""
+    from hairjax.experiments import cache
+
+    for rel in ("renderer/raytrace.py", "renderer/mask.py", "geometry/coverage.py",
+                "diff/bias.py", "bench/cone.py"):
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text("x = 1\n")
+    monkeypatch.setattr(cache, "_PACKAGE", tmp_path)
+
+    def prints():
+        cache.code_fingerprint.cache_clear()
+        return cache.code_fingerprint("ray"), cache.code_fingerprint("cone")
+
+    try:
+        ray0, cone0 = prints()
+        for rel in ("renderer/mask.py", "geometry/coverage.py"):
+            (tmp_path / rel).write_text("x = 2\n")
+            ray, cone = prints()
+            assert ray == ray0 and cone != cone0, rel
+            cone0 = cone
+        for rel in ("diff/bias.py", "bench/cone.py"):
+            (tmp_path / rel).write_text("x = 2\n")
+            assert prints() == (ray0, cone0), rel
+        (tmp_path / "renderer/raytrace.py").write_text("x = 2\n")
+        ray, cone = prints()
+        assert ray != ray0 and cone != cone0
+    finally:
+        cache.code_fingerprint.cache_clear()
