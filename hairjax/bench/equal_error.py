@@ -44,6 +44,7 @@ CONES = {
     "paper": ("paper cone (rays5)", {}),
     "analytic": ("analytic", {"coverage": "analytic"}),
     "chord": ("analytic + chord", {"coverage": "analytic", "cone_points": "chord"}),
+    "amask": ("analytic + mask", {"coverage": "analytic", "composite": "mask"}),
     "mask": ("analytic + chord + mask", _MASK),
     # no shadow ray from a fragment adding at most 1% to its pixel: the image moves by at most
     # that per skipped fragment (renderer/stages.py::shadow_points)
