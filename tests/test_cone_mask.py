@@ -206,24 +206,33 @@ def _two_hair_prims(depths, offsets, radii, tau):
 HAIRS = 3  # every _vis call: this many hairs and one more slot, so one compile serves them all
 
 
+def _mask_share(offset, radius):
+    """n / M of a hair of ``_two_hair_prims``: the mask points in its band (it spans the disc)."""
+    return float(np.mean(np.abs(mask_offsets()[:, 1] - offset) <= radius))
+
+
 @functools.cache
-def _vis(depths, offsets, radii, tau):
-    """Visibilities [HAIRS + 1] of the hairs' fragments in depth order, then empty slots (-1).
+def _vis(depths, offsets, radii, tau, f=None):
+    """Visibilities [HAIRS + 1] of the hairs' fragments in depth order, then empty slots (-1),
+    for the hairs' coverages ``f`` (default n / M, their share of the mask's points).
 
     Fewer hairs than HAIRS: copies of the first one fill the prims, referenced by no slot."""
     n = len(depths)
+    if f is None:
+        f = tuple(_mask_share(o, r) for o, r in zip(offsets, radii, strict=True))
     pad = lambda a: tuple(a) + (a[0],) * (HAIRS - n)
     prims = _two_hair_prims(pad(depths), pad(offsets), pad(radii), pad(tau))
     o = jnp.zeros((1, 3), jnp.float32)
     d = jnp.asarray([[0.0, 0.0, 1.0]], jnp.float32)
     prim = jnp.asarray([list(range(n)) + [-1] * (HAIRS + 1 - n)], jnp.int32)
-    return np.asarray(jax.jit(mask_visibility)(prims, o, d, jnp.full((1,), 0.01), prim))[0]
+    cov = jnp.asarray([list(f) + [0.0] * (HAIRS + 1 - n)], jnp.float32)
+    return np.asarray(jax.jit(mask_visibility)(prims, o, d, jnp.full((1,), 0.01), prim, cov))[0]
 
 
 def test_mask_visibility_tells_behind_from_side_by_side():
-    """Two equal hairs at depths 10 and 20. Behind (the same place in the disc): the back one
-    sees exactly the front one's transparency. Side by side: it is fully visible. AT would
-    give both 1 - f (1 - tau) for coverage f."""
+    """Two equal hairs at depths 10 and 20, each of coverage f = its share of the mask points.
+    Behind (the same place in the disc): the back one sees exactly the front one's
+    transparency. Side by side: it is fully visible. AT would give both 1 - f (1 - tau)."""
     tau = (0.25, 0.5)
     vis = _vis((10.0, 20.0), (0.3, 0.3), (0.2, 0.2), tau)
     assert vis.shape == (HAIRS + 1,)
@@ -249,6 +258,37 @@ def test_mask_visibility_of_a_hair_between_the_points_is_the_mean():
     vis = _vis((10.0, 20.0), (0.0, float(prims_cover)), (0.35, 0.001), (0.0, 0.5))
     covered = np.sum(np.abs(off[:, 1]) <= 0.35)
     np.testing.assert_allclose(vis[:2], [1.0, 1.0 - covered / MASK_POINTS], atol=1e-6)
+
+
+def test_a_fragment_dims_the_points_behind_it_by_its_analytic_coverage():
+    """A fragment's attenuation over the mask is AT's mean, f (1 - tau), whatever its point
+    count n: on its n points up to 1 - tau each, the rest spread over the others. A wide back
+    hair (every point) then sees 1 - f (1 - tau), as AT gives; a back hair on the front one's
+    points or beside them sees where that attenuation went."""
+    wide, front = (0.0, 2.0), (0.3, 0.1)  # offset, radius in disc radii
+    share = _mask_share(*front)
+    assert 0.0 < share < 0.5
+    tau = (0.25, 0.5)
+    for f in (0.0, 0.05, share / 2, share, 2 * share, 0.9):
+        vis = _vis((10.0, 20.0), (front[0], wide[0]), (front[1], wide[1]), tau, (f, 1.0))
+        np.testing.assert_allclose(vis[:2], [1.0, 1.0 - f * (1.0 - tau[0])], atol=1e-5)
+    # a thin hair between the points (n = 0) still hides AT's share of what is behind it
+    between = next(v for v in np.linspace(-0.9, 0.9, 181)
+                   if np.min(np.abs(mask_offsets()[:, 1] - v)) > 0.004)
+    vis = _vis((10.0, 20.0), (float(between), wide[0]), (0.001, wide[1]), tau, (0.2, 1.0))
+    np.testing.assert_allclose(vis[1], 1.0 - 0.2 * 0.75, atol=1e-5)
+    # behind the front hair's own points: dimmed by min(f / share, 1) (1 - tau); beside them
+    # (its offset mirrored) by the rest, (f - share) / (1 - share) (1 - tau) where f > share
+    m = MASK_POINTS
+    n = round(share * m)
+    for f, on in ((share / 2, 0.5), (2 * share, 1.0)):
+        off = max(f * m - n, 0.0) / (m - n)
+        behind = _vis((10.0, 20.0), (front[0], front[0]), (front[1], front[1]), tau, (f, share))
+        np.testing.assert_allclose(behind[1], 1.0 - on * 0.75, atol=1e-5)
+        beside = _vis((10.0, 20.0), (front[0], -0.7), (front[1], 0.05), tau,
+                      (f, _mask_share(-0.7, 0.05)))
+        assert _mask_share(-0.7, 0.05) > 0
+        np.testing.assert_allclose(beside[1], 1.0 - off * 0.75, atol=1e-5)
 
 
 def test_composite_normalize_makes_colour_weights_sum_to_alpha():
@@ -343,9 +383,11 @@ def test_mask_visibility_of_the_cone_walks_fragments():
     from test_cone import cone_walk, scene
 
     _, prims, _, (o, d, tan) = scene()
-    prim = cone_walk("aabb", "analytic").frag_prim
+    walk = cone_walk("aabb", "analytic")
+    prim = walk.frag_prim
+    f = np.where(np.asarray(prim) >= 0, np.asarray(walk.frag_f), 0.0).astype(np.float32)
     v = np.asarray(jax.jit(mask_visibility)(prims, jnp.asarray(o), jnp.asarray(d),
-                                            jnp.asarray(tan), jnp.asarray(prim)))
+                                            jnp.asarray(tan), jnp.asarray(prim), jnp.asarray(f)))
     _frag_vis_checks(v, prim)
 
 

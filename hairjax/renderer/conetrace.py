@@ -65,7 +65,7 @@ def cone_trace_pass(tree, prims, cam, px, py, sub, rate, seed, *, k, at_nodes, c
         raise ValueError(f"composite must be 'at' or 'mask', not {composite!r}")
     vis = None
     if composite == "mask":
-        vis = mask_visibility(prims, origins, axes, tan_half, res.frag_prim)
+        vis = mask_visibility(prims, origins, axes, tan_half, res.frag_prim, f)
     return Fragments(
         dirs=axes,
         frag_t=res.frag_t,

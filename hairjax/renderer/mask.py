@@ -54,25 +54,33 @@ def disc_mask(cone: Cone, p0, p1, r, offsets, end0=False, end1=False):
     return inside & fr.seg_ok & (r > 0)
 
 
-def mask_visibility(prims, origins, axes, tan_half, frag_prim):
+def mask_visibility(prims, origins, axes, tan_half, frag_prim, frag_f):
     """``[C, k]`` visibility of each kept fragment from a coverage mask (``composite = "mask"``).
 
-    Why: AT composites a cone's fragments as if each covered a random part of the disc,
+    Why: AT composites a cone's fragments as if each covered a random part of the cone's disc,
     independently of the others, so it cannot tell two hairs side by side (both seen) from one
     behind the other (the back one hidden); where the front hair is lit and the one behind is
     in shadow the pixel comes out wrong. Here each fragment marks the mask points
     (``disc_mask``) its projection covers; walking the list front to back, each point keeps
-    the product of the transparencies of the fragments covering it, and a fragment's
-    visibility is the mean of those products over its points, taken before it is multiplied
-    in. A fragment between the points (a thin hair) takes the mean over all points: AT's
-    assumption. The fragments' coverages stay analytic; only who hides whom comes from the mask.
+    the transmittance of the fragments in front of it, and a fragment's visibility is the mean
+    of those over its points, taken before it is multiplied in. A fragment between the points
+    (a thin hair) takes the mean over all points: AT's assumption.
+
+    What a fragment takes from the points is its analytic coverage ``frag_f`` [C, k], not its
+    point count: its attenuation f (1 - tau) x M, summed over the M points, is laid on the
+    points it covers (up to 1 - tau each) and what is left spread evenly over the others. So
+    each fragment dims the points behind it by AT's mean, 1 - f (1 - tau), and the mask only
+    says where. Counting points instead, a hair narrower than their spacing (most hairs of a
+    dense groom at 1x1) covers one point or none and hides almost nothing behind it: on curly,
+    table2's cpu windows, that made the composite's FLIP worse than AT's at every rate
+    (``python -m hairjax.bench.cone_budget``). Where f = n / M the two agree exactly.
     Empty slots get 0. The loop over k carries [M] per cone, so no [C, k, M] array is made.
     """
     ends = strand_ends(prims)
     offsets = mask_offsets()
     m = offsets.shape[0]
 
-    def one(o, d, tan_a, prims_k):
+    def one(o, d, tan_a, prims_k, f_k):
         oo, dd = (o[0], o[1], o[2]), (d[0], d[1], d[2])
         cone = Cone(oo, dd, tan_a, 0.0)
 
@@ -86,11 +94,16 @@ def mask_visibility(prims, origins, axes, tan_half, frag_prim):
             seen = jnp.where(n > 0, jnp.sum(jnp.where(cov, trans, 0.0)) / jnp.maximum(n, 1.0),
                              jnp.mean(trans))
             vis = vis.at[j].set(jnp.where(prim >= 0, seen, 0.0))
-            trans = jnp.where(cov, trans * prims.tau(pk), trans)
+            opacity = 1.0 - prims.tau(pk)
+            # the fragment's attenuation over the M points, in units of full points
+            mass = jnp.where(prim >= 0, jnp.clip(f_k[j], 0.0, 1.0), 0.0) * m
+            on = jnp.minimum(mass / jnp.maximum(n, 1.0), 1.0)  # share of each covered point
+            off = jnp.maximum(mass - n * on, 0.0) / jnp.maximum(m - n, 1.0)
+            trans = trans * (1.0 - opacity * jnp.where(cov, on, off))
             return trans, vis
 
         k = prims_k.shape[0]
         init = (jnp.ones((m,), jnp.float32), jnp.zeros((k,), jnp.float32))
         return jax.lax.fori_loop(0, k, body, init)[1]
 
-    return jax.vmap(one)(origins, axes, tan_half, frag_prim)
+    return jax.vmap(one)(origins, axes, tan_half, frag_prim, frag_f)
