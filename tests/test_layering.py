@@ -17,7 +17,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "hairjax"
 # Each room (a top-level module or package of hairjax) and its layer, lowest first.
 LAYERS = {
     "errors": 0, "paths": 0, "hair": 0, "hairfile": 0, "scenes": 0,
-    "config": 0, "scene": 0, "oracle": 0,
+    "config": 0, "scene": 0, "oracle": 0, "provenance": 0,
     "geometry": 1,
     "bvh": 2,
     "fragments": 3,

@@ -29,6 +29,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from hairjax.provenance import git_commit  # imported now: the commit the benchmark starts from
+
 # The checkout: configs/ and experiments/results/ live beside the package.
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -68,13 +70,12 @@ def parse_jobs(text: str, known, flag: str = "--jobs", noun: str = "job") -> lis
 
 def result_header(name: str, argv, **fields) -> dict:
     """The fields every benchmark's result starts with: the command that made it (``python -m
-    hairjax.bench.NAME`` and its arguments), the git commit, the date and the device count."""
+    hairjax.bench.NAME`` and its arguments), the git commit the process started from
+    (``hairjax.provenance``, read when the benchmark started), the date and the device count."""
     import sys
     import time
 
     import jax
-
-    from hairjax.experiments.experiment import git_commit
 
     args = argv if argv is not None else sys.argv[1:]
     return {"command": f"python -m hairjax.bench.{name} " + " ".join(args),

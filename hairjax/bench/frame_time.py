@@ -31,7 +31,7 @@ from hairjax.bench import ROOT, host_devices, parse_jobs
 from hairjax.config import load_config
 from hairjax.errors import ConfigError, HairjaxError
 from hairjax.experiments import frame_time
-from hairjax.experiments.experiment import git_commit
+from hairjax.provenance import git_commit
 from hairjax.renderer import driver
 
 BAND = 0.15  # the estimate must land within +-15% of the whole frame's pass seconds

@@ -46,7 +46,7 @@ from hairjax import shadows
 from hairjax.bench import ROOT, host_devices, parse_jobs
 from hairjax.config import load_config
 from hairjax.errors import ConfigError, HairjaxError
-from hairjax.experiments.experiment import git_commit
+from hairjax.provenance import git_commit
 from hairjax.renderer import stages
 from hairjax.renderer.driver import prepare, spread_pass, trace_args
 from hairjax.renderer.tiles import plan_tiles, tiles

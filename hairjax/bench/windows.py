@@ -37,9 +37,9 @@ import numpy as np
 from hairjax.bench import host_devices
 from hairjax.bench.cone import base_config, reference_cache, run_one
 from hairjax.errors import ConfigError
-from hairjax.experiments.experiment import git_commit
 from hairjax.experiments.metrics import error_metrics
 from hairjax.experiments.windows import sample_windows
+from hairjax.provenance import git_commit
 from hairjax.renderer.driver import prepare
 
 METRICS = ("rms", "flip", "ssim")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
 import time
 from pathlib import Path
 
@@ -19,6 +18,7 @@ from hairjax.experiments.markdown import markdown
 from hairjax.experiments.runner import Runner
 from hairjax.experiments.spec import load_spec
 from hairjax.experiments.tables import equivalence_rule, run_table
+from hairjax.provenance import git_commit
 from hairjax.renderer.output import to_json_data
 
 __all__ = ["default_out_dir", "run_experiment", "serial"]
@@ -32,21 +32,6 @@ PAPER_TABLES = {
     "table5": {"bvh": paper.BVH},
     "table6": {"test_reduction": paper.TEST_REDUCTION},
 }
-
-
-def git_commit() -> str:
-    """The renderer's git commit (short), "+dirty" when tracked files of the package differ
-    from it (results and figures a run writes do not count), or "unknown" outside a git
-    checkout."""
-    root = Path(__file__).resolve().parents[2]
-    try:
-        run = lambda *a: subprocess.run(["git", "-C", str(root), *a], capture_output=True,
-                                        text=True, timeout=10, check=True).stdout.strip()
-        head = run("rev-parse", "--short=12", "HEAD")
-        dirty = run("status", "--porcelain", "--untracked-files=no", "--", "hairjax")
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return head + ("+dirty" if dirty else "")
 
 
 def default_out_dir(preset: str) -> Path:
