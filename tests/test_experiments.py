@@ -457,7 +457,7 @@ def test_the_ray_fingerprint_ignores_code_no_ray_render_runs(monkeypatch, tmp_pa
     from hairjax.experiments import cache
 
     for rel in ("renderer/raytrace.py", "renderer/mask.py", "geometry/coverage.py",
-                "diff/bias.py", "bench/cone.py"):
+                "diff/bias.py", "bench/cone.py", "provenance.py"):
         (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / rel).write_text("x = 1\n")
     monkeypatch.setattr(cache, "_PACKAGE", tmp_path)
@@ -473,7 +473,7 @@ def test_the_ray_fingerprint_ignores_code_no_ray_render_runs(monkeypatch, tmp_pa
             ray, cone = prints()
             assert ray == ray0 and cone != cone0, rel
             cone0 = cone
-        for rel in ("diff/bias.py", "bench/cone.py"):
+        for rel in ("diff/bias.py", "bench/cone.py", "provenance.py"):
             (tmp_path / rel).write_text("x = 2\n")
             assert prints() == (ray0, cone0), rel
         (tmp_path / "renderer/raytrace.py").write_text("x = 2\n")

@@ -29,8 +29,9 @@ __all__ = ["RenderCache", "cache_label", "code_fingerprint", "default_cache_dir"
            "render_key"]
 
 _PACKAGE = Path(__file__).resolve().parents[1]
-# not run by a render: the gradient path (diff) records its own walk and renders nothing cached
-_NOT_RENDERER = ("experiments", "bench", "cli.py", "cluster", "diff")
+# not run by a render: the gradient path (diff) records its own walk and renders nothing cached;
+# provenance only reads the git commit
+_NOT_RENDERER = ("experiments", "bench", "cli.py", "cluster", "diff", "provenance.py")
 # Modules only the cone tracer runs: an edit to them leaves ray renders (the references) valid.
 # (renderer/tiles.py reads MASK_POINTS from renderer/mask.py for a mask composite's memory only.)
 CONE_ONLY = ("renderer/conetrace.py", "renderer/mask.py", "traverse/cone.py", "geometry/cone.py",
