@@ -29,8 +29,8 @@ from hairjax.errors import HairjaxError
 
 JOBS = {
     "default": ("configs/default.toml", []),
-    # the scene file renders at 4x4; at 2x2, as the default job, its record fits in memory
-    # and a run in minutes
+    # the scene file renders at 4x4 (4x the default job's samples per pixel); at 2x2, as the
+    # default job, the two compare per fragment
     "straight.hair": ("configs/scenes/straight_real.toml",
                       ["image.width=256", "image.height=256", "render.rate=2"]),
     "quick": ("configs/default.toml", ["scene.scale=0.02", "image.width=32",
