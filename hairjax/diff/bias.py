@@ -48,19 +48,16 @@ def held_shadows(traced, base):
     gradient path holds it; fragments new to the re-trace keep their own."""
     from hairjax.diff.api import Differentiable
 
-    def keys(rec):
+    def keys(rec):  # unique: a slot holds one fragment
         n = rec.fragments
         slot = np.asarray(rec.frag_slot)[:n].astype(np.int64)
         return slot * (2**31) + np.asarray(rec.frag_seg)[:n]
 
     new, old = traced.record, base.record
-    kb, kt = keys(old), keys(new)
-    order = np.argsort(kb)
-    at = np.clip(np.searchsorted(kb, kt, sorter=order), 0, max(kb.size - 1, 0))
-    src = order[at] if kb.size else at
-    same = kb[src] == kt if kb.size else np.zeros(kt.shape, bool)
+    _, i_old, i_new = np.intersect1d(keys(old), keys(new), assume_unique=True,
+                                     return_indices=True)
     shadow = np.array(new.shadow)
-    shadow[: new.fragments][same] = np.asarray(old.shadow)[src[same]]
+    shadow[i_new] = np.asarray(old.shadow)[i_old]
     rec = dataclasses.replace(new, shadow=jnp.asarray(shadow))
     return Differentiable(traced.static, traced.consts, rec)
 
