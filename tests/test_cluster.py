@@ -224,6 +224,9 @@ def scheduler():
                 [dask, "worker", address, "--nthreads", "1", "--no-nanny", "--host",
                  "127.0.0.1", "--no-dashboard", "--death-timeout", "60"], env=env,
                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        # both workers joined before any test opens a session: one that opens while the
+        # second is still starting (a loaded machine) sees a single worker
+        _session(address).close()
         yield address, procs[1:]
     finally:
         for p in reversed(procs):
