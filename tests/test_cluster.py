@@ -144,6 +144,10 @@ def local():
         yield session
 
 
+# slow: fast twins are test_render_on_local_cluster_is_the_serial_exr (a cluster's render is
+# the serial one's bytes) and test_an_interrupted_experiment_resumes_with_only_what_is_missing
+# (a table run through the local cluster's executor)
+@pytest.mark.slow
 def test_ci_table_on_local_cluster_matches_the_serial_run(tmp_path, local):
     from hairjax.cluster.experiments import executor
     from hairjax.experiments.experiment import run_experiment
@@ -202,6 +206,13 @@ def test_an_interrupted_experiment_resumes_with_only_what_is_missing(tmp_path, l
                          execute=experiments.executor(local))
     assert res["counts"]["cached"] == 2 and res["counts"]["rendered"] == 4
     assert {r["key"] for r in res["renders"] if r["cached"]} == set(stored)
+    # the estimate plans the renders the run made, and prices them from its results folder
+    from hairjax.cluster.estimate import per_sample_seconds, planned_renders
+
+    assert set(planned_renders("ci", ("table2",))) == {r["key"] for r in res["renders"]}
+    prices = per_sample_seconds(tmp_path / "out")
+    assert set(prices) == {("straight", "ray"), ("straight", "cone")}
+    assert all(s > 0 for rates in prices.values() for s in rates.values())
 
 
 @pytest.fixture(scope="module")

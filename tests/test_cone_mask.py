@@ -401,6 +401,9 @@ def test_frag_vis_values_of_the_trace_pass():
     _frag_vis_checks(np.asarray(frags.frag_vis), np.asarray(frags.frag_prim))
 
 
+# slow: the mask reads only the segment geometry, whatever the coverage; the fast twin is
+# test_mask_composite_and_chord_points_end_to_end (the same composite through the render)
+@pytest.mark.slow
 def test_mask_composite_works_with_the_five_ray_coverage_too():
     """The mask reads only the segment geometry, so it composites rays5 fragments as well; the
     alpha is again AT's, bit for bit."""
