@@ -108,6 +108,20 @@ def log_stderr(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
+def parse_rates(text: str, flag: str, max_rate: int) -> list[int]:
+    """``"1,2"`` -> [1, 2]; ConfigError (one line, naming ``flag``) unless each is an integer in
+    1..``max_rate``."""
+    from hairjax.errors import ConfigError
+
+    try:
+        rates = [int(r) for r in text.split(",")]
+    except ValueError:
+        raise ConfigError(f"{flag} {text!r}: comma-separated integers") from None
+    if not rates or min(rates) < 1 or max(rates) > max_rate:
+        raise ConfigError(f"{flag} {text!r}: each in 1..{max_rate}")
+    return rates
+
+
 def window_spec(spec_path, preset: str, scenes_text: str, rates_text: str, *, quick: bool,
                 quick_rates: str, max_rate: int):
     """``(spec, preset, scenes, rates, frame_samples)`` of a benchmark on a table's window sample:
@@ -121,13 +135,7 @@ def window_spec(spec_path, preset: str, scenes_text: str, rates_text: str, *, qu
     preset = "ci" if quick else preset
     spec = load_spec(spec_path, preset)
     scenes = spec.scenes if quick else parse_jobs(scenes_text, spec.scenes, "--scenes", "scene")
-    text = quick_rates if quick else rates_text
-    try:
-        rates = [int(r) for r in text.split(",")]
-    except ValueError:
-        raise ConfigError(f"--rates {text!r}: comma-separated integers") from None
-    if not rates or min(rates) < 1 or max(rates) > max_rate:
-        raise ConfigError(f"--rates {text!r}: each in 1..{max_rate}")
+    rates = parse_rates(quick_rates if quick else rates_text, "--rates", max_rate)
     if not spec.windows:
         raise ConfigError(f"{spec_path} preset {preset}: no window sample (windows = 0)")
     return spec, preset, scenes, rates, spec.frame_samples or frame_time.MIN_SAMPLES

@@ -1,12 +1,13 @@
 """Cones against stochastic rays at equal error, on the whole-frame time basis (rule (c)).
 
     python -m hairjax.bench.equal_error [--scenes straight_real] [--rates 1,2] [--repeats 2]
-        [--cones paper,analytic,chord,mask] [--cache DIR] [--md out.md] [--json out.json]
+        [--cones paper,analytic,chord,mask] [--ray-rates 1,2,3,4] [--cache DIR] [--md out.md]
+        [--json out.json]
     python -m hairjax.bench.equal_error --quick     # the ci preset's thinned scene, seconds
 
 On table2's window sample and reference frame 0 (the ``--preset``), renders the stochastic rays
-at rates 1-4 (seed 2, neither reference frame's) and each cone of ``CONES`` named by ``--cones``
-(default all but ``skip``) at ``--rates``; measures each one's RMS and FLIP on the windows and its
+at ``--ray-rates`` (default 1-4; seed 2, neither reference frame's) and each cone of ``CONES``
+named by ``--cones`` (default the four of ``DEFAULT_CONES``) at ``--rates``; measures each one's RMS and FLIP on the windows and its
 whole-frame seconds (the median of ``--repeats`` renders of the frame's strided sample after one
 discarded render, ``experiments/frame_time.py``), with the median of each phase (trace,
 transmittance, shading): where a cone's time goes against a ray's. Rule (c) is the time the rays need for a cone's error, by
@@ -25,6 +26,7 @@ from hairjax.bench import (
     ROOT,
     log_stderr,
     parse_jobs,
+    parse_rates,
     publish,
     repo_path,
     result_header,
@@ -46,6 +48,9 @@ CONES = {
     "chord": ("analytic + chord", {"coverage": "analytic", "cone_points": "chord"}),
     "amask": ("analytic + mask", {"coverage": "analytic", "composite": "mask"}),
     "mask": ("analytic + chord + mask", _MASK),
+    # 16 fragments in place of the paper's 8: with the mask, thin hairs (wavy_thin,
+    # straight.hair at 1x1) leave background between them that the 9th-16th hairs fill
+    "mask16": ("analytic + chord + mask, 16 fragments", {**_MASK, "fragments": 16}),
     # no shadow ray from a fragment adding at most 1% to its pixel: the image moves by at most
     # that per skipped fragment (renderer/stages.py::shadow_points)
     "skip": ("analytic + chord + mask, shadow_min_weight 0.01", {**_MASK,
@@ -88,7 +93,7 @@ def ratios(rows) -> list[dict]:
 
 
 def measure(runner, scene: str, rates, *, repeats: int, frame_samples: int, log,
-            cones=tuple(CONES)) -> list[dict]:
+            cones=tuple(CONES), ray_rates=RAY_RATES) -> list[dict]:
     from hairjax.experiments.runner import timed_frame
     from hairjax.renderer import driver
 
@@ -98,7 +103,7 @@ def measure(runner, scene: str, rates, *, repeats: int, frame_samples: int, log,
     prepared = runner.prepared(scene, bvh)
     ids = runner.windows.pixel_ids()
     jobs = [("stochastic rays", "ray", rate, runner.config(scene, bvh, "ray", rate, seed=RAY_SEED))
-            for rate in RAY_RATES]
+            for rate in ray_rates]
     for rate in rates:
         paper = runner.config(scene, bvh, "cone", rate, "rays5")
         jobs += [(name, "cone", rate, paper.with_render(**sw) if sw else paper)
@@ -152,6 +157,8 @@ def main(argv=None) -> int:
     ap = window_args(__doc__, SPEC, "straight_real", "1,2", "the ci preset's scene, rate 1")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--cones", default=DEFAULT_CONES, help=f"of {', '.join(CONES)}")
+    ap.add_argument("--ray-rates", default=",".join(map(str, RAY_RATES)),
+                    help="the stochastic rays' rates the cones' errors are interpolated between")
     args = ap.parse_args(argv)
 
     log = log_stderr
@@ -159,6 +166,7 @@ def main(argv=None) -> int:
         if args.repeats < 1:
             raise ConfigError(f"--repeats {args.repeats}: must be at least 1")
         cones = parse_jobs(args.cones, CONES, "--cones", "cone")
+        ray_rates = parse_rates(args.ray_rates, "--ray-rates", 16)
         spec, preset, scenes, rates, frame_samples = window_spec(
             args.spec, args.preset, args.scenes, args.rates, quick=args.quick, quick_rates="1",
             max_rate=8)
@@ -169,7 +177,8 @@ def main(argv=None) -> int:
         rows = []
         for scene in scenes:
             rows += measure(runner, scene, rates, repeats=args.repeats,
-                            frame_samples=frame_samples, log=log, cones=cones)
+                            frame_samples=frame_samples, log=log, cones=cones,
+                            ray_rates=ray_rates)
     result = result_header("equal_error", argv, spec=repo_path(args.spec), preset=preset,
                            repeats=args.repeats, rows=rows, ratios=ratios(rows))
     publish(result, markdown(result), args.md, args.json)
