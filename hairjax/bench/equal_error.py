@@ -55,6 +55,8 @@ CONES = {
     # that per skipped fragment (renderer/stages.py::shadow_points)
     "skip": ("analytic + chord + mask, shadow_min_weight 0.01", {**_MASK,
                                                                 "shadow_min_weight": 0.01}),
+    "skip16": ("analytic + chord + mask, 16 fragments, shadow_min_weight 0.01",
+               {**_MASK, "fragments": 16, "shadow_min_weight": 0.01}),
 }
 DEFAULT_CONES = "paper,analytic,chord,mask"
 PHASES = ("trace", "transmittance", "shading")
