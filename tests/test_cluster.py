@@ -172,12 +172,16 @@ def test_ci_table_on_local_cluster_matches_the_serial_run(tmp_path, local):
     stored = json.loads(exr["cluster"](clus["renders"][0]).with_suffix(".json").read_text())
     assert stored["environment"]["worker"].startswith("tcp://127.0.0.1:")
     assert stored["environment"]["host"] and stored["environment"]["device"] == "cpu"
-    # the estimate plans the same renders the cluster made, and prices them from a results
-    # folder's times
+    _estimate_matches(set(keys), tmp_path / "cluster")
+
+
+def _estimate_matches(keys, results):
+    """The estimate plans the renders a ci table2 run made (``keys``), and prices them from
+    its ``results`` folder's times."""
     from hairjax.cluster.estimate import per_sample_seconds, planned_renders
 
-    assert set(planned_renders("ci", ("table2",))) == set(keys)
-    prices = per_sample_seconds(tmp_path / "cluster")
+    assert set(planned_renders("ci", ("table2",))) == keys
+    prices = per_sample_seconds(results)
     assert set(prices) == {("straight", "ray"), ("straight", "cone")}
     assert all(s > 0 for rates in prices.values() for s in rates.values())
 
@@ -206,13 +210,7 @@ def test_an_interrupted_experiment_resumes_with_only_what_is_missing(tmp_path, l
                          execute=experiments.executor(local))
     assert res["counts"]["cached"] == 2 and res["counts"]["rendered"] == 4
     assert {r["key"] for r in res["renders"] if r["cached"]} == set(stored)
-    # the estimate plans the renders the run made, and prices them from its results folder
-    from hairjax.cluster.estimate import per_sample_seconds, planned_renders
-
-    assert set(planned_renders("ci", ("table2",))) == {r["key"] for r in res["renders"]}
-    prices = per_sample_seconds(tmp_path / "out")
-    assert set(prices) == {("straight", "ray"), ("straight", "cone")}
-    assert all(s > 0 for rates in prices.values() for s in rates.values())
+    _estimate_matches({r["key"] for r in res["renders"]}, tmp_path / "out")
 
 
 @pytest.fixture(scope="module")
