@@ -214,10 +214,10 @@ def test_equal_error_measures_the_chosen_cones_with_each_phases_median(monkeypat
     md = equal_error.markdown({"command": "c", "commit": "x", "date": "d", "devices": 2,
                                "spec": "t.toml", "preset": "cpu", "repeats": 3, "rows": rows,
                                "ratios": []})
+    assert "| s | stochastic rays | 1x1 | 2.000 | 0.1000 | 11.0 | 2.0 / 2.0 / 3.0 | — | — |" in md
     # --ray-rates: only those rays are rendered
     rendered.clear()
     few = equal_error.measure(FakeRunner(), "s", [1], repeats=1, frame_samples=8,
                               log=lambda m: None, cones=("mask16",), ray_rates=(2, 3))
     assert [(r["method"], r["rate"]) for r in few] == [("ray", 2), ("ray", 3), ("cone", 1)]
     assert rendered[2].render == {"seed": 0, **equal_error.CONES["mask16"][1]}
-    assert "| s | stochastic rays | 1x1 | 2.000 | 0.1000 | 11.0 | 2.0 / 2.0 / 3.0 | — | — |" in md

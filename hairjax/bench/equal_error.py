@@ -7,12 +7,13 @@
 
 On table2's window sample and reference frame 0 (the ``--preset``), renders the stochastic rays
 at ``--ray-rates`` (default 1-4; seed 2, neither reference frame's) and each cone of ``CONES``
-named by ``--cones`` (default the four of ``DEFAULT_CONES``) at ``--rates``; measures each one's RMS and FLIP on the windows and its
-whole-frame seconds (the median of ``--repeats`` renders of the frame's strided sample after one
-discarded render, ``experiments/frame_time.py``), with the median of each phase (trace,
-transmittance, shading): where a cone's time goes against a ray's. Rule (c) is the time the rays need for a cone's error, by
-log-log interpolation between the ray rates that bracket it (extrapolated from the nearest two
-where none does, and marked), over the cone's time: above 1 the cone is ahead.
+named by ``--cones`` (default the four of ``DEFAULT_CONES``) at ``--rates``; measures each one's
+RMS and FLIP on the windows and its whole-frame seconds (the median of ``--repeats`` renders of
+the frame's strided sample after one discarded render, ``experiments/frame_time.py``), with the
+median of each phase (trace, transmittance, shading): where a cone's time goes against a ray's.
+Rule (c) is the time the rays need for a cone's error, by log-log interpolation between the ray
+rates that bracket it (extrapolated from the nearest two where none does, and marked), over the
+cone's time: above 1 the cone is ahead.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ SPEC = ROOT / "configs" / "experiments" / "table2.toml"
 RAY_RATES = (1, 2, 3, 4)
 RAY_SEED = 2  # reference frames 0 and 1 have seeds 0 and 1
 _MASK = {"coverage": "analytic", "cone_points": "chord", "composite": "mask"}
+_MASK16 = {**_MASK, "fragments": 16}
 # --cones key -> (the row's name, its render settings over the paper cone's)
 CONES = {
     "paper": ("paper cone (rays5)", {}),
@@ -50,13 +52,13 @@ CONES = {
     "mask": ("analytic + chord + mask", _MASK),
     # 16 fragments in place of the paper's 8: with the mask, thin hairs (wavy_thin,
     # straight.hair at 1x1) leave background between them that the 9th-16th hairs fill
-    "mask16": ("analytic + chord + mask, 16 fragments", {**_MASK, "fragments": 16}),
+    "mask16": ("analytic + chord + mask, 16 fragments", _MASK16),
     # no shadow ray from a fragment adding at most 1% to its pixel: the image moves by at most
     # that per skipped fragment (renderer/stages.py::shadow_points)
     "skip": ("analytic + chord + mask, shadow_min_weight 0.01", {**_MASK,
                                                                 "shadow_min_weight": 0.01}),
     "skip16": ("analytic + chord + mask, 16 fragments, shadow_min_weight 0.01",
-               {**_MASK, "fragments": 16, "shadow_min_weight": 0.01}),
+               {**_MASK16, "shadow_min_weight": 0.01}),
 }
 DEFAULT_CONES = "paper,analytic,chord,mask"
 PHASES = ("trace", "transmittance", "shading")
