@@ -404,10 +404,11 @@ def timed_frame(cfg, scene, frame_samples: int, *, warm_up=False, progress=False
 
 
 def cone_variant(render) -> str:
-    """The cone variant (``spec.CONE_VARIANTS``) a ``RenderConfig`` renders."""
-    if render.coverage == "analytic" and render.composite == "mask":
-        return "mask"
-    return render.coverage
+    """The cone variant (``spec.CONE_VARIANTS``) a ``RenderConfig`` renders: the one with the
+    most settings that all match (``mask`` is ``analytic`` plus one)."""
+    match = [(len(kv), name) for name, kv in CONE_VARIANTS.items()
+             if all(getattr(render, k) == v for k, v in kv.items())]
+    return max(match)[1] if match else render.coverage
 
 
 def _read_toml(path: Path) -> dict:

@@ -42,7 +42,13 @@ __all__ = ["PRESETS", "SCENE_DIR", "TABLES", "Spec", "load_spec", "scene_names",
 
 # cone variants (``coverage``) -> their render settings
 CONE_VARIANTS = {"rays5": {"coverage": "rays5"}, "analytic": {"coverage": "analytic"},
-                 "mask": {"coverage": "analytic", "composite": "mask"}}
+                 "mask": {"coverage": "analytic", "composite": "mask"},
+                 # the cone of docs/notes/cone-error-budget.md: the exact area, the chord's
+                 # shading points, the mask composite, 16 fragments (thin hairs leave
+                 # background between the paper's 8) and no shadow ray from a fragment adding
+                 # at most 1% to its pixel
+                 "skip16": {"coverage": "analytic", "composite": "mask", "cone_points": "chord",
+                            "fragments": 16, "shadow_min_weight": 0.01}}
 # light-transmittance options (``shadows``) -> their render settings
 SHADOW_OPTIONS = {"rays": {"shadows": "rays"},
                   "grid": {"shadows": "rays", "shadow_rays": "grid"},
@@ -140,10 +146,11 @@ class Spec:
                                                 "\"aabb\" / \"hybrid\""),
                               "BVH variants: one for table2/3/4, both for table5/6")
     coverage: tuple[str, ...] = _f(("rays5",), _list_of(_member(CONE_VARIANTS),
-                                                      "\"rays5\" / \"analytic\" / \"mask\""),
+                                                      "\"rays5\" / \"analytic\" / \"mask\" / \"skip16\""),
                                    "cone variants: rays5 (the paper's 5 rays), analytic (the "
                                    "exact area), mask (the exact area with the coverage-mask "
-                                   "composite); the first makes the table's columns, each other "
+                                   "composite), skip16 (mask with chord points, 16 fragments "
+                                   "and shadow_min_weight 0.01); the first makes the table's columns, each other "
                                    "adds rows with its own rules (table2/3) and error-vs-time "
                                    "points")
     shadows: tuple[str, ...] = _f(("rays",), _list_of(_member(SHADOW_OPTIONS),
