@@ -172,8 +172,8 @@ def test_equal_error_measures_the_chosen_cones_with_each_phases_median(monkeypat
             return Cfg(method=self.method, rate=self.rate, render={**self.render, **kw})
 
     class FakeRunner:
-        spec = types.SimpleNamespace(bvh=["aabb"], reference_rate=16)
-        windows = types.SimpleNamespace(pixel_ids=lambda: [0])
+        spec = types.SimpleNamespace(bvh=["aabb"], reference_rate=16, width=10, height=10)
+        windows = types.SimpleNamespace(pixel_ids=lambda: [0, 1])
 
         def render(self, *a, **k):
             return types.SimpleNamespace(image="ref")
@@ -188,8 +188,10 @@ def test_equal_error_measures_the_chosen_cones_with_each_phases_median(monkeypat
             pass
 
     rendered, timed = [], iter(range(100))
+    counters = {"node_tests_per_pixel": 40.0, "prim_tests_per_pixel": 8.0, "shadow_rays": 6,
+                "shadow_node_tests": 0, "shadow_prim_tests": 24}
     monkeypatch.setattr(driver, "render", lambda cfg, scene, pixels: rendered.append(cfg) or
-                        types.SimpleNamespace(image=cfg))
+                        types.SimpleNamespace(image=cfg, counters=counters))
     monkeypatch.setattr(equal_error, "window_errors",
                         lambda ref, img, wins: {"rms": 1.0 + img.rate, "flip": 0.1})
 
@@ -215,6 +217,12 @@ def test_equal_error_measures_the_chosen_cones_with_each_phases_median(monkeypat
                                "spec": "t.toml", "preset": "cpu", "repeats": 3, "rows": rows,
                                "ratios": []})
     assert "| s | stochastic rays | 1x1 | 2.000 | 0.1000 | 11.0 | 2.0 / 2.0 / 3.0 | — | — |" in md
+    # work per sample: per pixel over the rate's samples, the shadow rays' over the window's
+    # 2 pixels' samples, the trace's microseconds over the 10 x 10 frame's samples
+    assert rows[4]["per_sample"] == {"node_tests": 10.0, "prim_tests": 2.0, "shadow_rays": 0.75,
+                                     "shadow_node_tests": 0.0, "shadow_prim_tests": 3.0,
+                                     "trace_us": pytest.approx((1.0 + 13) / 400 * 1e6)}
+    assert "| s | stochastic rays | 1x1 | 40.0 | 8.0 | 3.00 | 12.0 | 20000.0 |" in md
     # --ray-rates: only those rays are rendered
     rendered.clear()
     few = equal_error.measure(FakeRunner(), "s", [1], repeats=1, frame_samples=8,

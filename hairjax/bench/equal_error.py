@@ -10,8 +10,9 @@ at ``--ray-rates`` (default 1-4; seed 2, neither reference frame's) and each con
 named by ``--cones`` (default the four of ``DEFAULT_CONES``) at ``--rates``; measures each one's
 RMS and FLIP on the windows and its whole-frame seconds (the median of ``--repeats`` renders of
 the frame's strided sample after one discarded render, ``experiments/frame_time.py``), with the
-median of each phase (trace, transmittance, shading): where a cone's time goes against a ray's.
-Rule (c) is the time the rays need for a cone's error, by log-log interpolation between the ray
+median of each phase (trace, transmittance, shading), and its work per sample from the window
+render's counters (node and segment tests, shadow rays): where a cone's time goes against a
+ray's. Rule (c) is the time the rays need for a cone's error, by log-log interpolation between the ray
 rates that bracket it (extrapolated from the nearest two where none does, and marked), over the
 cone's time: above 1 the cone is ahead.
 """
@@ -37,6 +38,7 @@ from hairjax.bench import (
     windows_runner,
 )
 from hairjax.errors import ConfigError, HairjaxError
+from hairjax.experiments.spec import CONE_VARIANTS
 
 SPEC = ROOT / "configs" / "experiments" / "table2.toml"
 RAY_RATES = (1, 2, 3, 4)
@@ -57,8 +59,9 @@ CONES = {
     # that per skipped fragment (renderer/stages.py::shadow_points)
     "skip": ("analytic + chord + mask, shadow_min_weight 0.01", {**_MASK,
                                                                 "shadow_min_weight": 0.01}),
+    # the experiments' named cone (``coverage = ["skip16"]`` in a table spec)
     "skip16": ("analytic + chord + mask, 16 fragments, shadow_min_weight 0.01",
-               {**_MASK16, "shadow_min_weight": 0.01}),
+               CONE_VARIANTS["skip16"]),
 }
 DEFAULT_CONES = "paper,analytic,chord,mask"
 PHASES = ("trace", "transmittance", "shading")
@@ -96,6 +99,19 @@ def ratios(rows) -> list[dict]:
     return out
 
 
+def per_sample(counters: dict, pixels: int, rate: int) -> dict:
+    """A window render's work per sample: BVH node and segment tests of the trace pass, shadow
+    rays and their node and segment tests (``RenderResult.counters``; the light grid's walk
+    tests no node)."""
+    spp = rate * rate
+    n = pixels * spp
+    return {"node_tests": counters["node_tests_per_pixel"] / spp,
+            "prim_tests": counters["prim_tests_per_pixel"] / spp,
+            "shadow_rays": counters["shadow_rays"] / n,
+            "shadow_node_tests": counters["shadow_node_tests"] / n,
+            "shadow_prim_tests": counters["shadow_prim_tests"] / n}
+
+
 def measure(runner, scene: str, rates, *, repeats: int, frame_samples: int, log,
             cones=tuple(CONES), ray_rates=RAY_RATES) -> list[dict]:
     from hairjax.experiments.runner import timed_frame
@@ -121,7 +137,11 @@ def measure(runner, scene: str, rates, *, repeats: int, frame_samples: int, log,
         secs = [t["seconds"] for t in times]
         row = {"scene": scene, "method": method, "setting": name, "rate": rate,
                "errors": errors, "seconds": statistics.median(secs), "all_seconds": secs,
-               "phases": {p: statistics.median(t["phases"][p] for t in times) for p in PHASES}}
+               "phases": {p: statistics.median(t["phases"][p] for t in times) for p in PHASES},
+               "per_sample": per_sample(res.counters, len(ids), rate)}
+        # the whole frame's trace pass over its samples
+        row["per_sample"]["trace_us"] = row["phases"]["trace"] / (s.width * s.height * rate
+                                                                  * rate) * 1e6
         log(f"# {scene} {rate}x{rate} {name}: RMS {errors['rms']:.3f}% FLIP "
             f"{errors['flip']:.4f}, {row['seconds']:.1f} s / frame")
         rows.append(row)
@@ -154,6 +174,17 @@ def markdown(result) -> str:
         lines.append(f"| {r['scene']} | {r['setting']} | {r['rate']}x{r['rate']} | "
                      f"{r['errors']['rms']:.3f} | {r['errors']['flip']:.4f} | "
                      f"{r['seconds']:.1f} | {split} | {cell(c, 'flip')} | {cell(c, 'rms')} |")
+    lines += ["", ("Work per sample (the window render's counters) and the trace pass's "
+                   "microseconds per sample of the whole frame:"), "",
+              ("| scene | setting | rate | node tests | segment tests | shadow rays | shadow "
+               "segment tests | trace us |"), "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for r in result["rows"]:
+        ps = r.get("per_sample")
+        if not ps:
+            continue
+        lines.append(f"| {r['scene']} | {r['setting']} | {r['rate']}x{r['rate']} | "
+                     f"{ps['node_tests']:.1f} | {ps['prim_tests']:.1f} | "
+                     f"{ps['shadow_rays']:.2f} | {ps['shadow_prim_tests']:.1f} | {ps['trace_us']:.1f} |")
     return "\n".join(lines) + "\n"
 
 
