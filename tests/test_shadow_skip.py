@@ -99,3 +99,49 @@ def test_a_positive_min_weight_changes_pixels_by_at_most_its_bound():
     diff = np.abs(skipping.image - exact.image)
     assert diff.max() <= c.render.fragments * mw * brightest
     assert diff.max() > 0  # something was skipped that mattered a little
+
+
+def test_one_shadow_ray_per_fragment_is_its_central_points_and_stands_for_all():
+    """``render.shadow_per = "fragment"``: each fragment's light transmittance is the per-point
+    walk's at its most central selected point (the same kernel on the same point: the same bits),
+    every point of the fragment gets it, and one ray per fragment and light is cast."""
+    c = cfg(method="cone", rate=2)
+    s = scene(opaque=False)
+    r = c.render
+    trace, _ = stages.trace_fn(c, plain=False)
+    ids = np.arange(c.image.width * c.image.height)
+    frags = trace(s.tree, s.prims, s.camera, *pixel_samples(ids % c.image.width,
+                                                            ids // c.image.width, r.rate),
+                  jnp.int32(r.rate), jnp.int32(r.seed))
+    each = TransmitOptions.of(r)
+    one = TransmitOptions.of(dataclasses.replace(r, shadow_per="fragment"))
+    assert one == dataclasses.replace(each, per_fragment=True)
+    t_each, n_each = (np.asarray(x) for x in stages.transmit(BvhRays(s.tree), s.prims,
+                                                             s.lights, frags, opts=each))
+    t_one, n_one = (np.asarray(x) for x in stages.transmit(BvhRays(s.tree), s.prims, s.lights,
+                                                           frags, opts=one))
+    sel = np.asarray(stages.shadow_points(frags, each.min_weight))  # [S, K, Q]
+    q = sel.shape[-1]
+    lit = sel.any(axis=-1)
+    assert q == 4 and (sel.sum(axis=-1) > 1).any() and lit.sum() > 100
+    # the oracle's choice: the selected point nearest the middle, the lower of a tie
+    order = np.argsort(np.abs(2 * np.arange(q) - (q - 1)), kind="stable")
+    first = np.argmax(sel[..., order], axis=-1)
+    pick = np.where(lit, order[first], 0)
+    np.testing.assert_array_equal(np.asarray(stages.central_point(jnp.asarray(sel))), pick)
+    s_i, k_i = np.nonzero(lit)
+    want = t_each[s_i, k_i, pick[s_i, k_i]]  # [F, NL]
+    np.testing.assert_array_equal(t_one[s_i, k_i], np.broadcast_to(want[:, None], (
+        len(s_i), q, want.shape[-1])))
+    nl = len(c.lights)
+    assert int(n_each[2]) == int(sel.sum()) * nl and int(n_one[2]) == int(lit.sum()) * nl
+    # through the driver: the same coverage and AT (alpha), fewer rays, nearly the same image
+    point = driver.render(c, s)
+    shared = driver.render(dataclasses.replace(c, render=dataclasses.replace(
+        r, shadow_per="fragment")), s)
+    np.testing.assert_array_equal(shared.alpha, point.alpha)
+    assert shared.counters["shadow_rays"] < 0.6 * point.counters["shadow_rays"]
+    # a 24x24 pixel spans a tenth of the groom, so its points see different shadows (12% of the
+    # image's mean measured here); at the tables' resolution the cost is docs/notes'
+    diff = np.abs(shared.image - point.image)
+    assert 0 < diff.mean() < 0.25 * point.image.mean()

@@ -62,6 +62,11 @@ CONES = {
     # the experiments' named cone (``coverage = ["skip16"]`` in a table spec)
     "skip16": ("analytic + chord + mask, 16 fragments, shadow_min_weight 0.01",
                CONE_VARIANTS["skip16"]),
+    # one shadow ray per fragment, shared by its points (``render.shadow_per``)
+    "shared16": ("analytic + chord + mask, 16 fragments, shadow per fragment",
+                 {**_MASK16, "shadow_per": "fragment"}),
+    "skipshared16": ("skip16, shadow per fragment",
+                     {**CONE_VARIANTS["skip16"], "shadow_per": "fragment"}),
 }
 DEFAULT_CONES = "paper,analytic,chord,mask"
 PHASES = ("trace", "transmittance", "shading")

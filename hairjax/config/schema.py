@@ -156,6 +156,10 @@ class RenderConfig:
     shadow_min_weight: float = _f(0.0, number(0.0, 1.0), "shadow rays only from fragments that "
                                   "add more than this to the pixel (weight x visibility); 0 skips "
                                   "exactly the hidden ones: the image is unchanged")
+    shadow_per: str = _f("point", choice("point", "fragment"), "cone: one light transmittance "
+                         "per shading point (the paper's), or one per fragment, at its most "
+                         "central real point and shared by its points (shading_points times "
+                         "fewer shadow rays)")
     obb_factor: float = _f(15.0, number(0.0, lo_open=True), "hybrid BVH: OBB leaf when AABB volume "
                            "> factor x OBB volume")
     obb_storage: str = _f("derived", choice("derived", "matrix"), "hybrid BVH: OBB leaf frames "

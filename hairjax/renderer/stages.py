@@ -18,6 +18,7 @@ from hairjax.renderer.raytrace import ray_trace_pass
 from hairjax.shadows import TransmitOptions
 
 __all__ = [
+    "central_point",
     "fragment_visibility",
     "shade",
     "shadow_points",
@@ -52,16 +53,35 @@ def shadow_points(frags: Fragments, min_weight):
     return frags.point_ok & (adds > min_weight)[:, :, None]
 
 
+def central_point(sel):
+    """[S, K] index of each fragment's most central selected point of its Q (``sel`` [S, K, Q]),
+    the lower of two equally central ones; 0 where none is selected."""
+    q = sel.shape[-1]
+    off = jnp.abs(2 * jnp.arange(q) - (q - 1))  # twice the distance from the middle
+    return jnp.argmax(jnp.where(sel, -off[None, None, :], -2 * q), axis=-1)
+
+
 @functools.partial(jax.jit, static_argnames=("opts",))
 def transmit(source, prims, lights, frags: Fragments, *, opts: TransmitOptions):
     """(transmittance [S, K, Q, NL], counts [4]) of the points ``shadow_points`` selects, from
-    ``source`` (any ``hairjax.shadows`` source: its ``transmit``)."""
+    ``source`` (any ``hairjax.shadows`` source: its ``transmit``). With ``opts.per_fragment``
+    only each fragment's ``central_point`` is looked up, and its value stands for all Q: a
+    fragment's points lie within one sample's footprint of each other on one segment, so the
+    hair between them and the light is nearly the same (what it costs in error is measured in
+    docs/notes/cone-error-budget.md)."""
     s, k, q, _ = frags.points.shape
     prim = jnp.broadcast_to(jnp.maximum(frags.frag_prim, 0)[:, :, None], (s, k, q))
+    sel = shadow_points(frags, opts.min_weight)
+    if opts.per_fragment:
+        pick = central_point(sel)
+        sel = sel & (jnp.arange(q)[None, None, :] == pick[:, :, None])
     trans, counts = source.transmit(prims, lights, frags.points.reshape(-1, 3),
-                                    prim.reshape(-1), shadow_points(frags, opts.min_weight)
-                                    .reshape(-1), opts)
-    return trans.reshape(s, k, q, -1), counts
+                                    prim.reshape(-1), sel.reshape(-1), opts)
+    trans = trans.reshape(s, k, q, -1)
+    if opts.per_fragment:
+        trans = jnp.broadcast_to(jnp.take_along_axis(trans, pick[:, :, None, None], axis=2),
+                                 trans.shape)
+    return trans, counts
 
 
 @functools.partial(jax.jit, static_argnames=("shading",))

@@ -74,4 +74,4 @@ def options(kind: str, render) -> TransmitOptions:
     opts = TransmitOptions.of(render)
     if kind in ("bvh", "grid"):
         return opts
-    return TransmitOptions(min_weight=opts.min_weight)
+    return TransmitOptions(min_weight=opts.min_weight, per_fragment=opts.per_fragment)

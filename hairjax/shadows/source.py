@@ -33,12 +33,16 @@ class TransmitOptions:
     refill_every: int = 4  # pool steps between lane refills
     # points only from fragments that add more than this to their pixel (None: every real point)
     min_weight: float | None = 0.0
+    # one point per fragment (its most central selected one), its transmittance shared by the
+    # fragment's other points (``renderer.stages.transmit``)
+    per_fragment: bool = False
 
     @classmethod
     def of(cls, render) -> TransmitOptions:
         """The options of a ``RenderConfig``."""
         return cls(threshold=render.shadow_threshold, lanes=render.lanes,
-                   refill_every=render.refill_every, min_weight=render.shadow_min_weight)
+                   refill_every=render.refill_every, min_weight=render.shadow_min_weight,
+                   per_fragment=render.shadow_per == "fragment")
 
 
 class Source(Protocol):
