@@ -65,10 +65,10 @@ def central_point(sel):
 def transmit(source, prims, lights, frags: Fragments, *, opts: TransmitOptions):
     """(transmittance [S, K, Q, NL], counts [4]) of the points ``shadow_points`` selects, from
     ``source`` (any ``hairjax.shadows`` source: its ``transmit``). With ``opts.per_fragment``
-    only each fragment's ``central_point`` is looked up, and its value stands for all Q: a
-    fragment's points lie within one sample's footprint of each other on one segment, so the
-    hair between them and the light is nearly the same (what it costs in error is measured in
-    docs/notes/cone-error-budget.md)."""
+    only each fragment's ``central_point`` is looked up, and its value stands for all Q: Q
+    times fewer rays, on the assumption that points one footprint apart on one segment see
+    the same hair toward the light. At 1x1 on the tables' windows they do not, enough to cost
+    more error than the rays save time (docs/notes/cone-error-budget.md): off by default."""
     s, k, q, _ = frags.points.shape
     prim = jnp.broadcast_to(jnp.maximum(frags.frag_prim, 0)[:, :, None], (s, k, q))
     sel = shadow_points(frags, opts.min_weight)
