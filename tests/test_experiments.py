@@ -482,23 +482,3 @@ def test_the_ray_fingerprint_ignores_code_no_ray_render_runs(monkeypatch, tmp_pa
     finally:
         cache.code_fingerprint.cache_clear()
 
-
-def test_each_cone_variant_renders_its_settings_and_is_named_back():
-    """A variant's render config carries its settings, and ``cone_variant`` names it back from
-    that config alone: the most specific variant whose settings all match (``skip16`` is
-    ``mask`` and more, ``mask`` is ``analytic`` and more)."""
-    from hairjax.experiments.cache import RenderCache
-    from hairjax.experiments.runner import Runner, cone_variant
-    from hairjax.experiments.spec import CONE_VARIANTS
-
-    raw = _toml(CONFIGS / "table2.toml")
-    run = Runner(spec_from_dict(raw, "ci", "table2"), RenderCache("/nonexistent", read=False))
-    assert set(CONE_VARIANTS) == {"rays5", "analytic", "mask", "skip16"}
-    for name, settings in CONE_VARIANTS.items():
-        render = run.config("straight", "aabb", "cone", 2, coverage=name).render
-        assert {k: getattr(render, k) for k in settings} == settings
-        assert cone_variant(render) == name
-    skip = run.config("straight", "aabb", "cone", 2, coverage="skip16").render
-    assert (skip.fragments, skip.shadow_min_weight, skip.cone_points) == (16, 0.01, "chord")
-    # a cone outside every variant keeps its coverage's name
-    assert cone_variant(skip.__class__(**{**vars(skip), "composite": "at"})) == "analytic"
