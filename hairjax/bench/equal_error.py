@@ -12,9 +12,9 @@ RMS and FLIP on the windows and its whole-frame seconds (the median of ``--repea
 the frame's strided sample after one discarded render, ``experiments/frame_time.py``), with the
 median of each phase (trace, transmittance, shading), and its work per sample from the window
 render's counters (node and segment tests, shadow rays): where a cone's time goes against a
-ray's. Rule (c) is the time the rays need for a cone's error, by log-log interpolation between the ray
-rates that bracket it (extrapolated from the nearest two where none does, and marked), over the
-cone's time: above 1 the cone is ahead.
+ray's. Rule (c) is the time the rays need for a cone's error, by log-log interpolation between
+the ray rates that bracket it (extrapolated from the nearest two where none does, and marked),
+over the cone's time: above 1 the cone is ahead.
 """
 
 from __future__ import annotations
@@ -104,17 +104,20 @@ def ratios(rows) -> list[dict]:
     return out
 
 
-def per_sample(counters: dict, pixels: int, rate: int) -> dict:
-    """A window render's work per sample: BVH node and segment tests of the trace pass, shadow
-    rays and their node and segment tests (``RenderResult.counters``; the light grid's walk
-    tests no node)."""
+def per_sample(counters: dict, pixels: int, rate: int, trace_s: float,
+               frame_pixels: int) -> dict:
+    """Work per sample: a window render's (``pixels``) BVH node and segment tests of the trace
+    pass, shadow rays and their node and segment tests (``RenderResult.counters``; the light
+    grid's walk tests no node), and the whole frame's trace pass ``trace_s`` in microseconds
+    per sample of its ``frame_pixels``."""
     spp = rate * rate
     n = pixels * spp
     return {"node_tests": counters["node_tests_per_pixel"] / spp,
             "prim_tests": counters["prim_tests_per_pixel"] / spp,
             "shadow_rays": counters["shadow_rays"] / n,
             "shadow_node_tests": counters["shadow_node_tests"] / n,
-            "shadow_prim_tests": counters["shadow_prim_tests"] / n}
+            "shadow_prim_tests": counters["shadow_prim_tests"] / n,
+            "trace_us": trace_s / (frame_pixels * spp) * 1e6}
 
 
 def measure(runner, scene: str, rates, *, repeats: int, frame_samples: int, log,
@@ -140,13 +143,11 @@ def measure(runner, scene: str, rates, *, repeats: int, frame_samples: int, log,
         times = [timed_frame(cfg, prepared, frame_samples, warm_up=i == 0)
                  for i in range(repeats)]
         secs = [t["seconds"] for t in times]
+        phases = {p: statistics.median(t["phases"][p] for t in times) for p in PHASES}
         row = {"scene": scene, "method": method, "setting": name, "rate": rate,
                "errors": errors, "seconds": statistics.median(secs), "all_seconds": secs,
-               "phases": {p: statistics.median(t["phases"][p] for t in times) for p in PHASES},
-               "per_sample": per_sample(res.counters, len(ids), rate)}
-        # the whole frame's trace pass over its samples
-        row["per_sample"]["trace_us"] = row["phases"]["trace"] / (s.width * s.height * rate
-                                                                  * rate) * 1e6
+               "phases": phases, "per_sample": per_sample(
+                   res.counters, len(ids), rate, phases["trace"], s.width * s.height)}
         log(f"# {scene} {rate}x{rate} {name}: RMS {errors['rms']:.3f}% FLIP "
             f"{errors['flip']:.4f}, {row['seconds']:.1f} s / frame")
         rows.append(row)
@@ -189,7 +190,8 @@ def markdown(result) -> str:
             continue
         lines.append(f"| {r['scene']} | {r['setting']} | {r['rate']}x{r['rate']} | "
                      f"{ps['node_tests']:.1f} | {ps['prim_tests']:.1f} | "
-                     f"{ps['shadow_rays']:.2f} | {ps['shadow_prim_tests']:.1f} | {ps['trace_us']:.1f} |")
+                     f"{ps['shadow_rays']:.2f} | {ps['shadow_prim_tests']:.1f} | "
+                     f"{ps['trace_us']:.1f} |")
     return "\n".join(lines) + "\n"
 
 

@@ -145,14 +145,12 @@ class Spec:
     bvh: tuple[str, ...] = _f(("aabb",), _list_of(_member(("aabb", "hybrid")),
                                                 "\"aabb\" / \"hybrid\""),
                               "BVH variants: one for table2/3/4, both for table5/6")
-    coverage: tuple[str, ...] = _f(("rays5",), _list_of(_member(CONE_VARIANTS),
-                                                      "\"rays5\" / \"analytic\" / \"mask\" / \"skip16\""),
-                                   "cone variants: rays5 (the paper's 5 rays), analytic (the "
-                                   "exact area), mask (the exact area with the coverage-mask "
-                                   "composite), skip16 (mask with chord points, 16 fragments "
-                                   "and shadow_min_weight 0.01); the first makes the table's columns, each other "
-                                   "adds rows with its own rules (table2/3) and error-vs-time "
-                                   "points")
+    coverage: tuple[str, ...] = _f(("rays5",), _list_of(
+        _member(CONE_VARIANTS), "\"rays5\" / \"analytic\" / \"mask\" / \"skip16\""),
+        "cone variants: rays5 (the paper's 5 rays), analytic (the exact area), mask (the exact "
+        "area with the coverage-mask composite), skip16 (mask with chord points, 16 fragments "
+        "and shadow_min_weight 0.01); the first makes the table's columns, each other adds rows "
+        "with its own rules (table2/3) and error-vs-time points")
     shadows: tuple[str, ...] = _f(("rays",), _list_of(_member(SHADOW_OPTIONS),
                                                     "\"rays\" / \"grid\" / \"bvh\" / "
                                                     "\"avsm\" / \"volume\""),
